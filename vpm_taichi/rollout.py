@@ -1,0 +1,295 @@
+"""Batched rollouts of the glider + VPM: the state holder and the orchestration around the kernel.
+
+`Simulator.rollout` advances B instances T steps in one kernel launch, the state arrays are
+passed to Taichi once and updated in place, and the per-step loads come back in a
+`RolloutResult`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+
+import numpy as np
+
+from .glider import NX, GliderParams
+from .model import (
+    PlateLayout,
+    VPMParams,
+    inverse_influence,
+    pair_positions,
+    pair_strength_from_speed,
+)
+from .rollout_kernels import Params, rollout_kernel
+from .runtime import runtime_dtype
+
+
+@dataclass
+class BatchState:
+    """Full model state of B instances (paper: x = [x_g, r_w, Γ_B, Γ_W], plus counts and flags).
+
+    Shapes: glider (B, 7); gamma_bound (B, N_b); wake_pos (B, C, 2) oldest first;
+    wake_gamma (B, C); wake_count (B,); disturbance_pos (B, 2D, 2), the pair q at rows 2q
+    (+Γ) and 2q+1 (-Γ); disturbance_gamma (B, 2D); disturbance_active (B, D).
+    """
+
+    glider: np.ndarray
+    gamma_bound: np.ndarray
+    wake_pos: np.ndarray
+    wake_gamma: np.ndarray
+    wake_count: np.ndarray
+    disturbance_pos: np.ndarray
+    disturbance_gamma: np.ndarray
+    disturbance_active: np.ndarray
+
+    @classmethod
+    def initial(cls, glider: np.ndarray, vpm: VPMParams, dtype: np.dtype) -> BatchState:
+        """Still air, no wake, Γ = 0 everywhere; `glider` is (7,) or (B, 7)."""
+        xg = np.array(np.atleast_2d(glider), dtype=dtype)
+        if xg.shape[1] != NX:
+            raise ValueError(f"glider state must have {NX} entries, got {xg.shape[1]}")
+        nb = vpm.bound_vortices
+        n = xg.shape[0]
+        d = vpm.max_disturbance_pairs
+        return cls(
+            glider=xg,
+            gamma_bound=np.zeros((n, nb), dtype),
+            wake_pos=np.zeros((n, vpm.wake_capacity, 2), dtype),
+            wake_gamma=np.zeros((n, vpm.wake_capacity), dtype),
+            wake_count=np.zeros(n, np.int32),
+            disturbance_pos=np.zeros((n, 2 * d, 2), dtype),
+            disturbance_gamma=np.zeros((n, 2 * d), dtype),
+            disturbance_active=np.zeros((n, d), np.int32),
+        )
+
+    @property
+    def batch(self) -> int:
+        return self.glider.shape[0]
+
+    def copy(self) -> BatchState:
+        return BatchState(**{f.name: getattr(self, f.name).copy() for f in fields(self)})
+
+    def select(self, index: np.ndarray | slice | int) -> BatchState:
+        """The instances `index` as a new state (a copy)."""
+        idx = np.atleast_1d(np.arange(self.batch)[index])
+        return BatchState(**{f.name: getattr(self, f.name)[idx].copy() for f in fields(self)})
+
+    def inject_pair(
+        self, center: tuple[float, float], direction: float, separation: float, gamma: float
+    ) -> None:
+        """Add a counter-rotating pair (±Γ, separation d) travelling along `direction` [rad]
+        to every instance, in its first free slot."""
+        free = self.disturbance_active == 0
+        if not free.any(axis=1).all():
+            raise ValueError("no free disturbance slot: raise model.max_disturbance_pairs")
+        q = free.argmax(axis=1)
+        plus, minus = pair_positions(center, direction, separation)
+        rows = np.arange(self.batch)
+        self.disturbance_pos[rows, 2 * q] = plus
+        self.disturbance_pos[rows, 2 * q + 1] = minus
+        self.disturbance_gamma[rows, 2 * q] = gamma
+        self.disturbance_gamma[rows, 2 * q + 1] = -gamma
+        self.disturbance_active[rows, q] = 1
+
+    def total_circulation(self) -> np.ndarray:
+        """Σ Γ over bound, wake and live disturbance vortices, (B,)."""
+        live = np.arange(self.wake_gamma.shape[1])[None, :] < self.wake_count[:, None]
+        dist = np.repeat(self.disturbance_active, 2, axis=1) != 0
+        return (
+            self.gamma_bound.sum(axis=1)
+            + np.where(live, self.wake_gamma, 0).sum(axis=1)
+            + np.where(dist, self.disturbance_gamma, 0).sum(axis=1)
+        )
+
+
+@dataclass
+class WakeHistory:
+    """Wake after each step: pos (B, T, C, 2), gamma (B, T, C), count (B, T),
+    disturbance_pos (B, T, 2D, 2), disturbance_active (B, T, D)."""
+
+    pos: np.ndarray
+    gamma: np.ndarray
+    count: np.ndarray
+    disturbance_pos: np.ndarray
+    disturbance_active: np.ndarray
+
+
+@dataclass
+class RolloutResult:
+    """Per-step outputs of a rollout of B instances over T steps.
+
+    traj (B, T+1, 7): x_g before each step and after the last; force (B, T, 2): F_w [N],
+    world axes; moment (B, T): M_w about x_w [N m], nose-up; alpha (B, T) [rad]; shed (B, T):
+    LEV shed flag; bound_circulation (B, T): ΣΓ_B; total_circulation (B, T): Σ of all Γ
+    after the solve (Kelvin: 0); impulse (B, T, 2): Σ Γ_k (z_k, -x_k) [m³/s] per unit span.
+    """
+
+    traj: np.ndarray
+    force: np.ndarray
+    moment: np.ndarray
+    alpha: np.ndarray
+    shed: np.ndarray
+    bound_circulation: np.ndarray
+    total_circulation: np.ndarray
+    impulse: np.ndarray
+    wake: WakeHistory | None = None
+
+
+class Simulator:
+    """Glider + VPM rollouts for fixed settings (Δt, glider, model, precision).
+
+    The precision is the Taichi runtime's default_fp (see `runtime.init`).
+    """
+
+    def __init__(self, glider: GliderParams, vpm: VPMParams, dt: float) -> None:
+        if dt <= 0:
+            raise ValueError(f"dt must be > 0, got {dt}")
+        self.glider = glider
+        self.vpm = vpm
+        self.dt = dt
+        self.dtype = runtime_dtype()
+        self.layout = PlateLayout.build(vpm, glider.chord)
+        self._kinv = inverse_influence(self.layout).astype(self.dtype)
+        rc = self.layout.core_radius
+        self._params = Params(
+            dt=dt,
+            **{f.name: getattr(glider, f.name) for f in fields(GliderParams)},
+            span=glider.span,
+            panel_length=self.layout.panel_length,
+            lev_s=self.layout.lev,
+            tev_s=self.layout.tev,
+            ref_s=self.layout.reference,
+            rc4=rc**4,
+            bound_floor2=rc**2,
+            decay_factor=math.exp(-vpm.decay_rate * dt),
+            alpha_crit=vpm.alpha_crit,
+            cut_offset=0.02 * glider.chord,
+            n_bound=vpm.bound_vortices,
+            max_wake=vpm.max_wake,
+        )
+
+    def with_settings(self, **vpm_overrides: object) -> Simulator:
+        """A simulator with some model settings replaced."""
+        return Simulator(self.glider, replace(self.vpm, **vpm_overrides), self.dt)
+
+    def initial_state(self, glider: np.ndarray) -> BatchState:
+        return BatchState.initial(glider, self.vpm, self.dtype)
+
+    def inject_disturbance(
+        self,
+        state: BatchState,
+        center: tuple[float, float],
+        direction: float,
+        separation: float,
+        speed: float,
+    ) -> float:
+        """Inject the pair that self-propels at `speed` [m/s]; returns its Γ [m²/s]."""
+        gamma = pair_strength_from_speed(speed, separation, self.layout.core_radius)
+        state.inject_pair(center, direction, separation, gamma)
+        return gamma
+
+    def rollout(
+        self,
+        state: BatchState,
+        elevator_rate: np.ndarray | None = None,
+        *,
+        steps: int | None = None,
+        kinematics: np.ndarray | None = None,
+        record_wake: bool = False,
+    ) -> RolloutResult:
+        """Advance `state` in place by T steps.
+
+        elevator_rate: (B, T) or (T,) commands u = φ̇ [rad/s]; or `kinematics`: (B, T, 7) or
+        (T, 7) prescribed glider states (the plate follows them, no dynamics).
+        """
+        n = state.batch
+        if kinematics is not None:
+            kin = np.ascontiguousarray(np.broadcast_to(kinematics, (n, *kinematics.shape[-2:])))
+            kin = kin.astype(self.dtype)
+            steps = kin.shape[1]
+            u = np.zeros((n, steps), self.dtype)
+        else:
+            if elevator_rate is None:
+                if steps is None:
+                    raise ValueError("give elevator_rate, kinematics or steps")
+                elevator_rate = np.zeros(steps)
+            u = np.ascontiguousarray(
+                np.broadcast_to(elevator_rate, (n, np.shape(elevator_rate)[-1])), self.dtype
+            )
+            steps = u.shape[1]
+            kin = np.zeros((1, 1, NX), self.dtype)
+        self._check_state(state)
+        dt_ = self.dtype
+        cap = state.wake_pos.shape[1]
+        n_dist = state.disturbance_active.shape[1]
+        t_rec = steps if record_wake else 1
+        n_rec = n if record_wake else 1
+        snaps = WakeHistory(
+            pos=np.zeros((n_rec, t_rec, cap if record_wake else 1, 2), dt_),
+            gamma=np.zeros((n_rec, t_rec, cap if record_wake else 1), dt_),
+            count=np.zeros((n_rec, t_rec), np.int32),
+            disturbance_pos=np.zeros((n_rec, t_rec, 2 * n_dist, 2), dt_),
+            disturbance_active=np.zeros((n_rec, t_rec, n_dist), np.int32),
+        )
+        res = RolloutResult(
+            traj=np.zeros((n, steps + 1, NX), dt_),
+            force=np.zeros((n, steps, 2), dt_),
+            moment=np.zeros((n, steps), dt_),
+            alpha=np.zeros((n, steps), dt_),
+            shed=np.zeros((n, steps), np.int32),
+            bound_circulation=np.zeros((n, steps), dt_),
+            total_circulation=np.zeros((n, steps), dt_),
+            impulse=np.zeros((n, steps, 2), dt_),
+        )
+        circ = np.zeros((n, steps, 2), dt_)
+        m = self.vpm.bound_vortices + 2
+        rollout_kernel(
+            self._params,
+            self._kinv,
+            state.glider,
+            state.gamma_bound,
+            state.wake_pos,
+            state.wake_gamma,
+            state.wake_count,
+            state.disturbance_pos,
+            state.disturbance_gamma,
+            state.disturbance_active,
+            u,
+            kin,
+            res.traj,
+            res.force,
+            res.moment,
+            res.alpha,
+            res.shed,
+            circ,
+            res.impulse,
+            snaps.pos,
+            snaps.gamma,
+            snaps.count,
+            snaps.disturbance_pos,
+            snaps.disturbance_active,
+            np.zeros((n, m), dt_),
+            np.zeros((n, m), dt_),
+            np.zeros((n, cap + 2 * n_dist, 2), dt_),
+            kinematics is not None,
+            self.vpm.wing_model == "vpm",
+            self.vpm.merge_rule == "weighted",
+            record_wake,
+        )
+        res.bound_circulation = circ[..., 0]
+        res.total_circulation = circ[..., 1]
+        if record_wake:
+            res.wake = snaps
+        return res
+
+    def _check_state(self, state: BatchState) -> None:
+        expect = (self.vpm.bound_vortices, self.vpm.wake_capacity)
+        got = (state.gamma_bound.shape[1], state.wake_pos.shape[1])
+        if got != expect:
+            raise ValueError(f"state was built for (N_b, capacity) = {got}, model has {expect}")
+        for f in fields(state):
+            a = getattr(state, f.name)
+            want = np.int32 if f.name in ("wake_count", "disturbance_active") else self.dtype
+            if a.dtype != want or not a.flags.c_contiguous:
+                raise ValueError(f"state.{f.name} must be C-contiguous {np.dtype(want).name}")
+

@@ -1,0 +1,32 @@
+"""Taichi runtime set-up. Only the CLI and test fixtures call `init` (no side effects at import)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+import taichi as ti
+
+Precision = Literal["f32", "f64"]
+Arch = Literal["cpu", "cuda", "vulkan", "auto"]
+
+#: "auto" is ti.gpu, which falls back to the CPU when no GPU backend starts.
+_ARCHS = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan, "auto": ti.gpu}
+
+
+def init(arch: Arch = "cpu", precision: Precision = "f32", threads: int | None = None) -> None:
+    """Start Taichi with default_fp = precision and the offline kernel cache on."""
+    kwargs: dict = {
+        "default_fp": ti.f64 if precision == "f64" else ti.f32,
+        "offline_cache": True,
+        "log_level": ti.WARN,
+    }
+    if threads is not None:
+        kwargs["cpu_max_num_threads"] = threads
+    ti.init(arch=_ARCHS[arch], **kwargs)
+
+
+def runtime_dtype() -> np.dtype:
+    """NumPy dtype matching the running Taichi default_fp."""
+    fp = ti.lang.impl.get_runtime().default_fp
+    return np.dtype(np.float64 if fp == ti.f64 else np.float32)
