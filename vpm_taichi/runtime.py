@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import sys
 from typing import Literal
 
 import numpy as np
@@ -23,7 +25,8 @@ def init(arch: Arch = "cpu", precision: Precision = "f32", threads: int | None =
     }
     if threads is not None:
         kwargs["cpu_max_num_threads"] = threads
-    ti.init(arch=_ARCHS[arch], **kwargs)
+    with contextlib.redirect_stdout(sys.stderr):  # Taichi prints its arch banner
+        ti.init(arch=_ARCHS[arch], **kwargs)
 
 
 def runtime_dtype() -> np.dtype:

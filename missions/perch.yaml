@@ -1,0 +1,35 @@
+# The paper's perch (undisturbed): launch at 7 m/s towards a perch at x = 3.5 m.
+# Units SI, angles in rad unless the key says _deg. Every key is optional; the
+# values below are the defaults (DESIGN.md, README "Model and defaults").
+name: perch
+glider:            # MIT perching glider "R1" (Drake GliderPlant.m); chord·span = wing_area
+  mass: 0.08
+  inertia: 0.0015
+  wing_area: 0.0885
+  elevator_area: 0.0147
+  wing_arm: 0.0
+  tail_arm: 0.27
+  elevator_arm: 0.022
+  chord: 0.15
+  air_density: 1.204
+  gravity: 9.81
+  elevator_min: -0.9473
+  elevator_max: 0.4463
+  elevator_rate_max: 13.0
+model:
+  wing: vpm                 # vpm | flat_plate (quasi-static baseline)
+  bound_vortices: 20        # N_b
+  core_radius_chords: 0.02  # r_c / c
+  shed_offset_chords: 0.02  # δ_s / c
+  decay_rate: 0.2           # γ [1/s]
+  alpha_crit_deg: 15.0      # LEV shed while |α| > α_crit
+  max_wake_particles: 60    # N_w,max
+  merge_rule: weighted      # weighted (|Γ| centroid) | mean (paper)
+  ref_chord_fraction: 0.25  # wing reference point x_w from the LE
+  max_disturbance_pairs: 2
+simulation:
+  dt: 0.01
+  steps: 77
+  precision: f64
+  initial_state: [0.0, 0.0, 0.0, 0.0, 7.0, 0.0, 0.0]   # x, z, θ, φ, ẋ, ż, θ̇
+  elevator_rate_schedule: [[0.0, -4.0], [0.15, 0.0]]    # [t_start, φ̇]: pull up, then hold

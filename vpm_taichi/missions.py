@@ -1,0 +1,182 @@
+"""Mission files: one typed configuration for glider, model and simulation, loaded from YAML.
+
+Every key is checked: an unknown key, a wrong type or an out-of-range value raises
+`MissionError` with a one-line message naming the key and the allowed range. Defaults are
+those of DESIGN.md (the MIT "R1" glider, the paper's perch problem).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from .glider import GliderParams
+from .model import VPMParams
+
+MISSIONS_DIR = Path(__file__).resolve().parent.parent / "missions"
+
+Positive = Annotated[float, Field(gt=0)]
+
+
+class MissionError(ValueError):
+    """A mission that cannot be used; str() is the one-line message for the user."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class GliderSection(_Strict):
+    """Glider constants [SI]; see `GliderParams`."""
+
+    mass: Positive = 0.08
+    inertia: Positive = 0.0015
+    wing_area: Positive = 0.0885
+    elevator_area: Positive = 0.0147
+    wing_arm: float = 0.0
+    tail_arm: Positive = 0.27
+    elevator_arm: Annotated[float, Field(ge=0)] = 0.022
+    chord: Annotated[float, Field(gt=0, le=2.0)] = 0.15
+    air_density: Positive = 1.204
+    gravity: Annotated[float, Field(ge=0)] = 9.81
+    elevator_min: Annotated[float, Field(ge=-math.pi / 2, le=0)] = -0.9473
+    elevator_max: Annotated[float, Field(ge=0, le=math.pi / 2)] = 0.4463
+    elevator_rate_max: Positive = 13.0
+
+    def params(self) -> GliderParams:
+        return GliderParams(**self.model_dump())
+
+
+class ModelSection(_Strict):
+    """Vortex particle model settings; see `VPMParams`."""
+
+    wing: Literal["vpm", "flat_plate"] = "vpm"
+    bound_vortices: Annotated[int, Field(ge=2, le=200)] = 20
+    core_radius_chords: Annotated[float, Field(gt=0, le=0.5)] = 0.02
+    shed_offset_chords: Annotated[float, Field(gt=0, le=0.5)] = 0.02
+    decay_rate: Annotated[float, Field(ge=0, lt=1)] = 0.2
+    alpha_crit_deg: Annotated[float, Field(ge=0, le=90)] = 15.0
+    max_wake_particles: Annotated[int, Field(ge=2, le=10000)] = 60
+    merge_rule: Literal["weighted", "mean"] = "weighted"
+    ref_chord_fraction: Annotated[float, Field(ge=0, le=1)] = 0.25
+    max_disturbance_pairs: Annotated[int, Field(ge=1, le=16)] = 2
+
+    def params(self) -> VPMParams:
+        return VPMParams(
+            bound_vortices=self.bound_vortices,
+            core_radius_chords=self.core_radius_chords,
+            shed_offset_chords=self.shed_offset_chords,
+            decay_rate=self.decay_rate,
+            alpha_crit=math.radians(self.alpha_crit_deg),
+            max_wake=self.max_wake_particles,
+            merge_rule=self.merge_rule,
+            ref_chord_fraction=self.ref_chord_fraction,
+            max_disturbance_pairs=self.max_disturbance_pairs,
+            wing_model=self.wing,
+        )
+
+
+class SimulationSection(_Strict):
+    """Integration and the open-loop flight of `vpm simulate`."""
+
+    dt: Annotated[float, Field(gt=0, le=0.1)] = 0.01
+    steps: Annotated[int, Field(ge=1, le=1_000_000)] = 77
+    precision: Literal["f32", "f64"] = "f64"
+    initial_state: tuple[float, float, float, float, float, float, float] = (
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        7.0,
+        0.0,
+        0.0,
+    )
+    #: Piecewise-constant elevator rate: [[t_start [s], φ̇ [rad/s]], ...], sorted by time.
+    elevator_rate_schedule: list[tuple[Annotated[float, Field(ge=0)], float]] = []
+
+    @model_validator(mode="after")
+    def _sorted(self) -> SimulationSection:
+        times = [t for t, _ in self.elevator_rate_schedule]
+        if times != sorted(times):
+            raise ValueError("elevator_rate_schedule times must increase")
+        return self
+
+
+class DisturbanceSection(_Strict):
+    """A vortex ring, planarized to a counter-rotating pair (paper §V): speed and separation
+    from the offline characterization; where it is and when it is injected."""
+
+    speed: Annotated[float, Field(gt=0, le=50)] = 7.5
+    separation: Annotated[float, Field(gt=0, le=5)] = 0.28
+    center: tuple[float, float] = (2.5, -1.0)
+    direction_deg: float = 90.0
+    inject_time: Annotated[float, Field(ge=0)] = 0.3
+
+
+class Mission(_Strict):
+    """A whole mission file."""
+
+    name: str = "mission"
+    glider: GliderSection = GliderSection()
+    model: ModelSection = ModelSection()
+    simulation: SimulationSection = SimulationSection()
+    disturbance: DisturbanceSection | None = None
+
+
+def _location(loc: tuple) -> str:
+    return ".".join(str(p) for p in loc) or "(top level)"
+
+
+def _one_line(err: ValidationError) -> str:
+    e = err.errors()[0]
+    where = _location(e["loc"])
+    if e["type"] == "extra_forbidden":
+        return f"{where}: unknown key"
+    ctx = e.get("ctx", {})
+    bounds = [f"{op} {ctx[k]}" for k, op in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<="))]
+    bounds = [b for b, k in zip(bounds, ("gt", "ge", "lt", "le")) if k in ctx]
+    got = e.get("input")
+    allowed = f" (allowed: {' and '.join(bounds)})" if bounds else ""
+    msg = e["msg"].removeprefix("Value error, ")
+    return f"{where}: {msg}{allowed}, got {got!r}"
+
+
+def resolve_path(path: str | Path) -> Path:
+    """`path` as given, else the file of that name in the project's missions/ folder."""
+    p = Path(path)
+    if p.exists() or p.is_absolute():
+        return p
+    alt = MISSIONS_DIR / p.name
+    return alt if alt.exists() else p
+
+
+def parse_mission(data: object, source: str = "mission") -> Mission:
+    """Validate already-parsed YAML data."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise MissionError(f"{source}: expected a mapping of sections, got {type(data).__name__}")
+    try:
+        return Mission.model_validate(data)
+    except ValidationError as err:
+        raise MissionError(f"{source}: {_one_line(err)}") from None
+
+
+def load_mission(path: str | Path) -> Mission:
+    """Read and validate a mission YAML file."""
+    p = resolve_path(path)
+    try:
+        text = p.read_text()
+    except OSError as err:
+        raise MissionError(f"mission {path}: cannot read ({err.strerror})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f" line {mark.line + 1}" if mark else ""
+        raise MissionError(f"mission {p}:{where} is not valid YAML") from None
+    return parse_mission(data, f"mission {p}")

@@ -1,0 +1,185 @@
+"""Rerun logging of runs: one `log_*` function per entity subtree, an explicit recording stream,
+time series batched with `send_columns`, and a blueprint built from the same entity paths.
+
+The scene is the (x, z) plane logged in 3D at y = 0 with z up. Wake vortices are red when
+counter-clockwise (Γ > 0) and blue when clockwise, as in the paper's figure; disturbance
+vortices are larger and green/orange.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from .glider import PHI, THETA, X, Z, GliderParams
+from .model import PlateLayout
+from .scenarios import Run
+
+SCENE = "world"
+PLOTS = "plots"
+CCW, CW = (220, 40, 40), (40, 80, 220)
+DIST_CCW, DIST_CW = (20, 170, 60), (240, 140, 20)
+
+#: Time-series entities under PLOTS and their units, logged by `log_loads`.
+SERIES = {
+    "force/normal": "N",
+    "force/x": "N",
+    "force/z": "N",
+    "moment": "N m",
+    "circulation/bound": "m²/s",
+    "circulation/total": "m²/s",
+    "alpha_deg": "deg",
+    "lev_shedding": "flag",
+    "elevator_deg": "deg",
+}
+
+
+def open_recording(path: Path, application_id: str = "vpm") -> rr.RecordingStream:
+    """A recording that streams to `path` (.rrd) with the default blueprint."""
+    rec = rr.RecordingStream(application_id)
+    rec.set_log_time_enabled(False)  # reproducible files
+    path.parent.mkdir(parents=True, exist_ok=True)
+    rec.save(path, default_blueprint=blueprint())
+    rec.log(SCENE, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    return rec
+
+
+def close_recording(rec: rr.RecordingStream) -> None:
+    rec.flush()
+    rec.disconnect()
+
+
+def blueprint() -> rrb.Blueprint:
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(origin=SCENE, name="flow"),
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin=f"{PLOTS}/force", name="wing force"),
+                rrb.TimeSeriesView(origin=f"{PLOTS}/circulation", name="circulation"),
+                rrb.TimeSeriesView(
+                    contents=[f"{PLOTS}/alpha_deg", f"{PLOTS}/elevator_deg"], name="angles"
+                ),
+                rrb.TimeSeriesView(
+                    contents=[f"{PLOTS}/moment", f"{PLOTS}/lev_shedding"], name="moment, LEV"
+                ),
+            ),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
+def _xyz(p2: np.ndarray) -> np.ndarray:
+    """(…, 2) plane points → (…, 3) at y = 0."""
+    out = np.zeros((*p2.shape[:-1], 3))
+    out[..., 0] = p2[..., 0]
+    out[..., 2] = p2[..., 1]
+    return out
+
+
+def surfaces(traj: np.ndarray, glider: GliderParams, layout: PlateLayout) -> dict[str, np.ndarray]:
+    """Wing (LE, TE), body (CG, hinge) and elevator (hinge, tip) segments, each (T, 2, 2)."""
+    th, ph = traj[:, THETA], traj[:, PHI]
+    fwd = np.stack([np.cos(th), np.sin(th)], -1)
+    cg = traj[:, [X, Z]]
+    ref = cg - glider.wing_arm * fwd
+    le = ref + layout.reference * fwd
+    te = le - layout.chord * fwd
+    hinge = cg - glider.tail_arm * fwd
+    tip = hinge - 2 * glider.elevator_arm * np.stack([np.cos(th + ph), np.sin(th + ph)], -1)
+    return {
+        "wing": np.stack([le, te], 1),
+        "body": np.stack([cg, hinge], 1),
+        "elevator": np.stack([hinge, tip], 1),
+    }
+
+
+def _time_columns(times: np.ndarray) -> list[rr.TimeColumn]:
+    return [
+        rr.TimeColumn("time", duration=times),
+        rr.TimeColumn("step", sequence=np.arange(len(times))),
+    ]
+
+
+def log_glider(
+    rec: rr.RecordingStream, run: Run, glider: GliderParams, layout: PlateLayout
+) -> None:
+    """Wing, body and elevator as line strips at every step, and the CG path."""
+    traj = run.result.traj[0, :-1]
+    idx = _time_columns(run.times)
+    colors = {"wing": (20, 20, 20), "body": (120, 120, 120), "elevator": (90, 90, 90)}
+    for name, seg in surfaces(traj, glider, layout).items():
+        rec.log(f"{SCENE}/glider/{name}", rr.LineStrips3D.from_fields(colors=colors[name]), static=True)
+        rec.send_columns(
+            f"{SCENE}/glider/{name}",
+            indexes=idx,
+            columns=rr.LineStrips3D.columns(strips=list(_xyz(seg))).partition([1] * len(traj)),
+        )
+    rec.log(
+        f"{SCENE}/path",
+        rr.LineStrips3D([_xyz(run.result.traj[0, :, [X, Z]].T)], colors=[(150, 150, 150)]),
+        static=True,
+    )
+
+
+def log_wake(rec: rr.RecordingStream, run: Run) -> None:
+    """Wake particles coloured by sign and disturbance vortices, at every step."""
+    wake = run.result.wake
+    if wake is None:
+        return
+    idx = _time_columns(run.times)
+    counts = wake.count[0]
+    live = np.arange(wake.gamma.shape[2])[None, :] < counts[:, None]
+    pos, gam = wake.pos[0][live], wake.gamma[0][live]
+    colors = np.where(gam[:, None] > 0, CCW, CW).astype(np.uint8)
+    rec.send_columns(
+        f"{SCENE}/wake",
+        indexes=idx,
+        columns=rr.Points3D.columns(positions=_xyz(pos), colors=colors, radii=np.full(len(pos), 0.004)).partition(counts),
+    )
+    active = np.repeat(wake.disturbance_active[0], 2, axis=1) != 0
+    if active.any():
+        dpos = wake.disturbance_pos[0][active]
+        plus = np.broadcast_to(np.arange(active.shape[1]) % 2 == 0, active.shape)[active]
+        dcol = np.where(plus[:, None], DIST_CCW, DIST_CW).astype(np.uint8)
+        rec.send_columns(
+            f"{SCENE}/disturbance",
+            indexes=idx,
+            columns=rr.Points3D.columns(
+                positions=_xyz(dpos), colors=dcol, radii=np.full(len(dpos), 0.015)
+            ).partition(active.sum(axis=1)),
+        )
+
+
+def log_loads(rec: rr.RecordingStream, run: Run) -> None:
+    """Force, moment, circulation, angle of attack, LEV flag and elevator as time series."""
+    r = run.result
+    th = r.traj[0, :-1, THETA]
+    normal = np.stack([-np.sin(th), np.cos(th)], -1)
+    values = {
+        "force/normal": np.einsum("ti,ti->t", r.force[0], normal),
+        "force/x": r.force[0, :, 0],
+        "force/z": r.force[0, :, 1],
+        "moment": r.moment[0],
+        "circulation/bound": r.bound_circulation[0],
+        "circulation/total": r.total_circulation[0],
+        "alpha_deg": np.degrees(r.alpha[0]),
+        "lev_shedding": r.shed[0].astype(float),
+        "elevator_deg": np.degrees(r.traj[0, :-1, PHI]),
+    }
+    idx = _time_columns(run.times)
+    for name, v in values.items():
+        path = f"{PLOTS}/{name}"
+        rec.log(path, rr.SeriesLines(names=f"{name} [{SERIES[name]}]"), static=True)
+        rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=np.asarray(v, float)))
+
+
+def log_run(
+    rec: rr.RecordingStream, run: Run, glider: GliderParams, layout: PlateLayout
+) -> None:
+    log_glider(rec, run, glider, layout)
+    log_wake(rec, run)
+    log_loads(rec, run)
