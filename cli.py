@@ -82,7 +82,9 @@ def simulate(
         Motion, typer.Option(help="Free glider flight or a prescribed plate motion.")
     ] = Motion.glider,
     steps: Annotated[int | None, typer.Option(help="Steps (default: the mission's).")] = None,
-    dt: Annotated[float | None, typer.Option(help="Time step [s] (default: the mission's).")] = None,
+    dt: Annotated[
+        float | None, typer.Option(help="Time step [s] (default: the mission's).")
+    ] = None,
     speed: Annotated[
         float | None, typer.Option(help="Prescribed speed [m/s] (default: initial ẋ).")
     ] = None,

@@ -72,17 +72,18 @@ def wing_kinematics(xg, lw):
 
 
 @ti.func
-def elevator_kinematics(xg, phidot, l, le):
+def elevator_kinematics(xg, phidot, tail_arm, le):
     """Elevator centre x_e, velocity ẋ_e and the arm CG → x_e (paper §III-B)."""
     th = xg[THETA]
     te = th + xg[PHI]
-    arm = ti.Vector([-l * ti.cos(th) - le * ti.cos(te), -l * ti.sin(th) - le * ti.sin(te)])
+    lt = tail_arm
+    arm = ti.Vector([-lt * ti.cos(th) - le * ti.cos(te), -lt * ti.sin(th) - le * ti.sin(te)])
     w = xg[THETADOT]
     we = w + phidot
     vel = ti.Vector(
         [
-            xg[XDOT] + l * w * ti.sin(th) + le * we * ti.sin(te),
-            xg[ZDOT] - l * w * ti.cos(th) - le * we * ti.cos(te),
+            xg[XDOT] + lt * w * ti.sin(th) + le * we * ti.sin(te),
+            xg[ZDOT] - lt * w * ti.cos(th) - le * we * ti.cos(te),
         ]
     )
     return vel, arm
@@ -118,4 +119,3 @@ def glider_step(xg, u, wing_force, wing_moment, gp, dt):
     out[THETA] = xg[THETA] + out[THETADOT] * dt
     out[PHI] = phi_next
     return out
-

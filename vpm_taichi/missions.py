@@ -131,18 +131,38 @@ def _location(loc: tuple) -> str:
     return ".".join(str(p) for p in loc) or "(top level)"
 
 
+_BOUNDS = {"gt": ">", "ge": ">=", "lt": "<", "le": "<="}
+
+
+def _allowed_range(loc: tuple) -> list[str]:
+    """The bounds declared on the field at `loc` (all of them, not only the one violated)."""
+    model: type[BaseModel] | None = Mission
+    info = None
+    for part in loc:
+        if model is None or not isinstance(part, str) or part not in model.model_fields:
+            break
+        info = model.model_fields[part]
+        ann = info.annotation
+        model = ann if isinstance(ann, type) and issubclass(ann, BaseModel) else None
+    if info is None:
+        return []
+    return [
+        f"{op} {getattr(m, k)}"
+        for m in info.metadata
+        for k, op in _BOUNDS.items()
+        if getattr(m, k, None) is not None
+    ]
+
+
 def _one_line(err: ValidationError) -> str:
     e = err.errors()[0]
     where = _location(e["loc"])
     if e["type"] == "extra_forbidden":
         return f"{where}: unknown key"
-    ctx = e.get("ctx", {})
-    bounds = [f"{op} {ctx[k]}" for k, op in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<="))]
-    bounds = [b for b, k in zip(bounds, ("gt", "ge", "lt", "le")) if k in ctx]
-    got = e.get("input")
-    allowed = f" (allowed: {' and '.join(bounds)})" if bounds else ""
     msg = e["msg"].removeprefix("Value error, ")
-    return f"{where}: {msg}{allowed}, got {got!r}"
+    if any(k in e.get("ctx", {}) for k in _BOUNDS):
+        msg = "must be " + " and ".join(_allowed_range(e["loc"]))
+    return f"{where}: {msg}, got {e.get('input')!r}"
 
 
 def resolve_path(path: str | Path) -> Path:

@@ -82,7 +82,7 @@ class PlateLayout:
 
 
 def _induced_np(target: np.ndarray, source: np.ndarray, core_radius: float | None) -> np.ndarray:
-    """Velocity at target from a unit CCW vortex at source; singular kernel if core_radius is None."""
+    """Velocity at target from a unit CCW vortex at source (singular if core_radius is None)."""
     d = target - source
     r2 = d @ d
     denom = r2 if core_radius is None else math.sqrt(core_radius**4 + r2 * r2)

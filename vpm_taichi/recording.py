@@ -14,7 +14,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from .glider import PHI, THETA, X, Z, GliderParams
+from .glider import PHI, THETA, GliderParams, X, Z
 from .model import PlateLayout
 from .scenarios import Run
 
@@ -112,7 +112,9 @@ def log_glider(
     idx = _time_columns(run.times)
     colors = {"wing": (20, 20, 20), "body": (120, 120, 120), "elevator": (90, 90, 90)}
     for name, seg in surfaces(traj, glider, layout).items():
-        rec.log(f"{SCENE}/glider/{name}", rr.LineStrips3D.from_fields(colors=colors[name]), static=True)
+        rec.log(
+            f"{SCENE}/glider/{name}", rr.LineStrips3D.from_fields(colors=colors[name]), static=True
+        )
         rec.send_columns(
             f"{SCENE}/glider/{name}",
             indexes=idx,
@@ -138,7 +140,9 @@ def log_wake(rec: rr.RecordingStream, run: Run) -> None:
     rec.send_columns(
         f"{SCENE}/wake",
         indexes=idx,
-        columns=rr.Points3D.columns(positions=_xyz(pos), colors=colors, radii=np.full(len(pos), 0.004)).partition(counts),
+        columns=rr.Points3D.columns(
+            positions=_xyz(pos), colors=colors, radii=np.full(len(pos), 0.004)
+        ).partition(counts),
     )
     active = np.repeat(wake.disturbance_active[0], 2, axis=1) != 0
     if active.any():
@@ -174,12 +178,12 @@ def log_loads(rec: rr.RecordingStream, run: Run) -> None:
     for name, v in values.items():
         path = f"{PLOTS}/{name}"
         rec.log(path, rr.SeriesLines(names=f"{name} [{SERIES[name]}]"), static=True)
-        rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=np.asarray(v, float)))
+        rec.send_columns(
+            path, indexes=idx, columns=rr.Scalars.columns(scalars=np.asarray(v, float))
+        )
 
 
-def log_run(
-    rec: rr.RecordingStream, run: Run, glider: GliderParams, layout: PlateLayout
-) -> None:
+def log_run(rec: rr.RecordingStream, run: Run, glider: GliderParams, layout: PlateLayout) -> None:
     log_glider(rec, run, glider, layout)
     log_wake(rec, run)
     log_loads(rec, run)

@@ -20,8 +20,8 @@ from .model import (
     pair_positions,
     pair_strength_from_speed,
 )
-from .rollout_kernels import Params, rollout_kernel
-from .runtime import runtime_dtype
+from .rollout_kernels import rollout_kernel_for
+from .runtime import runtime_dtype, runtime_fp
 
 
 @dataclass
@@ -151,7 +151,8 @@ class Simulator:
         self.layout = PlateLayout.build(vpm, glider.chord)
         self._kinv = inverse_influence(self.layout).astype(self.dtype)
         rc = self.layout.core_radius
-        self._params = Params(
+        params_type, self._kernel = rollout_kernel_for(runtime_fp())
+        self._params = params_type(
             dt=dt,
             **{f.name: getattr(glider, f.name) for f in fields(GliderParams)},
             span=glider.span,
@@ -243,7 +244,7 @@ class Simulator:
         )
         circ = np.zeros((n, steps, 2), dt_)
         m = self.vpm.bound_vortices + 2
-        rollout_kernel(
+        self._kernel(
             self._params,
             self._kinv,
             state.glider,
@@ -292,4 +293,3 @@ class Simulator:
             want = np.int32 if f.name in ("wake_count", "disturbance_active") else self.dtype
             if a.dtype != want or not a.flags.c_contiguous:
                 raise ValueError(f"state.{f.name} must be C-contiguous {np.dtype(want).name}")
-

@@ -31,5 +31,9 @@ def init(arch: Arch = "cpu", precision: Precision = "f32", threads: int | None =
 
 def runtime_dtype() -> np.dtype:
     """NumPy dtype matching the running Taichi default_fp."""
-    fp = ti.lang.impl.get_runtime().default_fp
-    return np.dtype(np.float64 if fp == ti.f64 else np.float32)
+    return np.dtype(np.float64 if runtime_fp() == ti.f64 else np.float32)
+
+
+def runtime_fp():
+    """The running Taichi default_fp (ti.f32 or ti.f64)."""
+    return ti.lang.impl.get_runtime().default_fp

@@ -7,6 +7,7 @@ the disturbance and at progress-report boundaries.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, fields
@@ -76,7 +77,10 @@ def concat(parts: list[RolloutResult]) -> RolloutResult:
     if parts[0].wake is not None:
         wakes = [p.wake for p in parts]
         out["wake"] = WakeHistory(
-            **{f.name: join(f.name, [getattr(w, f.name) for w in wakes]) for f in fields(WakeHistory)}
+            **{
+                f.name: join(f.name, [getattr(w, f.name) for w in wakes])
+                for f in fields(WakeHistory)
+            }
         )
     return RolloutResult(**out)
 
@@ -100,7 +104,7 @@ def run(
         inject = min(int(round(disturbance.inject_time / sim.dt)), steps)
     cuts = sorted({0, steps, *range(0, steps, chunk), *([inject] if inject is not None else [])})
     parts, gamma = [], None
-    for a, b in zip(cuts[:-1], cuts[1:]):
+    for a, b in itertools.pairwise(cuts):
         if a == inject:
             gamma = sim.inject_disturbance(
                 state,

@@ -1,0 +1,67 @@
+"""Mission files: defaults, the shipped missions, and one-line errors for bad input."""
+
+import math
+from dataclasses import asdict
+
+import pytest
+
+from vpm_taichi.glider import GliderParams
+from vpm_taichi.missions import MISSIONS_DIR, Mission, MissionError, load_mission, parse_mission
+from vpm_taichi.model import VPMParams
+
+
+def test_defaults_are_the_design_values():
+    m = Mission()
+    assert m.glider.params() == GliderParams()
+    assert m.model.params() == VPMParams()
+    assert m.simulation.dt == 0.01 and m.simulation.steps == 77
+    assert m.simulation.initial_state == (0, 0, 0, 0, 7, 0, 0)
+    assert math.isclose(GliderParams().span * GliderParams().chord, 0.0885)
+
+
+@pytest.mark.parametrize("name", ["perch.yaml", "perch_disturbed.yaml"])
+def test_shipped_missions_load(name):
+    m = load_mission(MISSIONS_DIR / name)
+    assert asdict(m.glider.params()) == asdict(GliderParams())
+    if name == "perch_disturbed.yaml":
+        assert m.disturbance.speed == 7.5 and m.disturbance.separation == 0.28
+
+
+def test_mission_is_found_in_the_missions_folder_from_elsewhere(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert load_mission("perch.yaml").name == "perch"
+
+
+@pytest.mark.parametrize(
+    "data, expected",
+    [
+        ({"model": {"bogus": 1}}, "model.bogus: unknown key"),
+        ({"simulation": {"dt": -0.01}}, "simulation.dt:"),
+        ({"model": {"bound_vortices": 1}}, "model.bound_vortices:"),
+        ({"model": {"merge_rule": "fancy"}}, "model.merge_rule:"),
+        ({"simulation": {"initial_state": [0, 0]}}, "simulation.initial_state"),
+        ([1, 2], "expected a mapping"),
+    ],
+)
+def test_bad_values_get_one_line_errors_naming_the_key(data, expected):
+    with pytest.raises(MissionError) as err:
+        parse_mission(data, "mission x.yaml")
+    msg = str(err.value)
+    assert expected in msg and "\n" not in msg
+
+
+def test_range_is_named():
+    with pytest.raises(MissionError, match=r"simulation\.dt: must be > 0 and <= 0.1, got -0\.01"):
+        parse_mission({"simulation": {"dt": -0.01}})
+
+
+def test_malformed_yaml_names_the_line(tmp_path):
+    p = tmp_path / "bad.yaml"
+    p.write_text("model:\n  bound_vortices: 20\n   oops: [\n")
+    with pytest.raises(MissionError, match=r"line \d+ is not valid YAML"):
+        load_mission(p)
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(MissionError, match="cannot read"):
+        load_mission(tmp_path / "nope.yaml")

@@ -1,0 +1,277 @@
+"""The vortex particle model against classical aerodynamics and its own invariants (f64, CPU)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from vpm_taichi.glider import GliderParams
+from vpm_taichi.model import (
+    ATTACHED,
+    SEPARATED,
+    PlateLayout,
+    VPMParams,
+    influence_matrix,
+    inverse_influence,
+    pair_strength_from_speed,
+)
+from vpm_taichi.rollout import Simulator
+from vpm_taichi.scenarios import impulsive_start
+
+GLIDER = GliderParams()
+C = GLIDER.chord
+U = 7.0
+#: Wagner's function φ(s), s = 2Ut/c (exact values, Jones 1940 / Bisplinghoff table).
+WAGNER = {2: 0.6693, 4: 0.7580, 6: 0.8126, 10: 0.8750, 20: 0.9366, 50: 0.9768}
+WAGNER_TOL = {2: 0.08, 4: 0.04, 6: 0.04, 10: 0.02, 20: 0.02, 50: 0.02}
+
+
+def _make(dt: float = 0.01, **overrides) -> Simulator:
+    vpm = {"decay_rate": 0.0} | overrides
+    return Simulator(GLIDER, VPMParams(**vpm), dt)
+
+
+def _impulsive(
+    alpha_deg: float, n_b: int, frac: float, cfl: float, s_end: float = 50.0, alpha_crit_deg=60.0
+):
+    """Impulsive start at α; returns (s, C_N, Γ_B, result, sim). frac: offset = core = frac·c."""
+    dt = cfl * C / U
+    steps = int(round(s_end / 2 / cfl)) + 1
+    sim = _make(
+        dt,
+        bound_vortices=n_b,
+        core_radius_chords=frac,
+        shed_offset_chords=frac,
+        alpha_crit=math.radians(alpha_crit_deg),
+        max_wake=2 * steps + 2,
+    )
+    a = math.radians(alpha_deg)
+    kin = impulsive_start(U, a, steps, dt)
+    res = sim.rollout(sim.initial_state(kin[0]), kinematics=kin)
+    n = np.array([-math.sin(a), math.cos(a)])
+    q = 0.5 * GLIDER.air_density * U**2 * C * GLIDER.span
+    cn = res.force[0] @ n / q
+    s = 2 * U * np.arange(steps) * dt / C
+    return s, cn, res, sim
+
+
+def _wagner_errors(s, cn, alpha):
+    steady = 2 * math.pi * math.sin(alpha) * math.cos(alpha)
+    return {sv: cn[np.argmin(abs(s - sv))] / steady / ph - 1 for sv, ph in WAGNER.items()}
+
+
+def test_influence_matrix_is_no_through_flow_and_kelvin():
+    layout = PlateLayout.build(VPMParams(), C)
+    inv = inverse_influence(layout)
+    for mode, shed in ((ATTACHED, False), (SEPARATED, True)):
+        k = influence_matrix(layout, shed)
+        m = k.shape[0]
+        assert m == len(layout.bound) + (2 if shed else 1)
+        assert np.all(k[-1] == 1.0)  # Kelvin row
+        # The LE-most bound vortex (CCW, l_b/2 aft of the LE point, i.e. at -x for θ = 0)
+        # induces +1/(2π · l_b/2) along n there.
+        if shed:
+            assert k[0, 0] == pytest.approx(1 / (math.pi * layout.panel_length))
+        rhs = np.random.default_rng(0).normal(size=len(layout.bound) + 2)
+        gam = inv[mode] @ rhs
+        rows = rhs if shed else rhs[1:]
+        unknowns = gam if shed else np.delete(gam, len(layout.bound))
+        np.testing.assert_allclose(k @ unknowns, rows, atol=1e-9)
+        if not shed:
+            assert gam[len(layout.bound)] == 0.0  # no LEV when attached
+
+
+def test_impulsive_start_follows_wagner():
+    alpha = math.radians(5.0)
+    s, cn, res, sim = _impulsive(5.0, 20, 0.02, 0.05)
+    assert res.shed.sum() == 0  # below α_crit: no LEV
+    for sv, err in _wagner_errors(s, cn, alpha).items():
+        assert abs(err) < WAGNER_TOL[sv], f"s={sv}: C_N/C_N,steady off Wagner by {err:+.3f}"
+    gamma_steady = math.pi * U * C * math.sin(alpha)
+    assert res.bound_circulation[0, -1] == pytest.approx(gamma_steady, rel=0.04)
+    # Centre of pressure behind the LE, from the moment about the reference point.
+    n = np.array([-math.sin(alpha), math.cos(alpha)])
+    x_cp = sim.layout.reference - res.moment[0, -1] / (res.force[0, -1] @ n)
+    assert 0.24 * C < x_cp < 0.28 * C
+
+
+def test_wagner_error_shrinks_when_discretization_is_refined_together():
+    """Doubling N_b while halving U·Δt/c, shed offset and core (DESIGN.md: refine together)."""
+    alpha = math.radians(5.0)
+    coarse = _wagner_errors(*_impulsive(5.0, 20, 0.02, 0.05, s_end=20)[:2], alpha)
+    fine = _wagner_errors(*_impulsive(5.0, 40, 0.01, 0.025, s_end=20)[:2], alpha)
+    for sv in (2, 4, 6, 10, 20):
+        assert abs(fine[sv]) < abs(coarse[sv]), (sv, coarse[sv], fine[sv])
+
+
+@pytest.mark.parametrize("alpha_deg", [5.0, 20.0])
+def test_bernoulli_force_agrees_with_impulse_method(alpha_deg):
+    """Independent load path: F = -ρ s d/dt Σ Γ_k (z_k, -x_k) over all vortices."""
+    s, cn, res, sim = _impulsive(alpha_deg, 20, 0.02, 0.05, s_end=30, alpha_crit_deg=15.0)
+    a = math.radians(alpha_deg)
+    n = np.array([-math.sin(a), math.cos(a)])
+    f_imp = -GLIDER.air_density * GLIDER.span * np.diff(res.impulse[0], axis=0) / sim.dt
+    q = 0.5 * GLIDER.air_density * U**2 * C * GLIDER.span
+    cn_imp = np.concatenate([[np.nan], f_imp @ n / q])
+    late = s > 4
+    if alpha_deg < 15:
+        assert res.shed.sum() == 0
+        assert cn[late].mean() == pytest.approx(cn_imp[late].mean(), rel=0.01)
+    else:
+        assert res.shed.all()  # α > α_crit: the LEV is shed every step
+        # DESIGN.md: the shed-flux LEV term agrees with the impulse method to ~0.07.
+        assert cn[late].mean() == pytest.approx(cn_imp[late].mean(), abs=0.12)
+        assert cn[late].mean() > 0.8
+
+
+def _far_pair_sim(core_radius_chords: float = 0.02) -> Simulator:
+    return _make(0.002, core_radius_chords=core_radius_chords, max_wake=600)
+
+
+def _pair_speed(sim: Simulator, gamma=None, speed=None, d=0.28, steps=200):
+    """Velocity of a pair 100 m from a stationary plate, from its midpoint's displacement."""
+    state = sim.initial_state(np.zeros(7))
+    if speed is not None:
+        gamma = sim.inject_disturbance(state, (100.0, 0.0), math.pi / 2, d, speed)
+    else:
+        state.inject_pair((100.0, 0.0), math.pi / 2, d, gamma)
+    mid0 = state.disturbance_pos[0, :2].mean(axis=0)
+    sim.rollout(state, kinematics=np.zeros((steps, 7)))
+    assert state.disturbance_active[0, 0] == 1
+    disp = state.disturbance_pos[0, :2].mean(axis=0) - mid0
+    return disp / (steps * sim.dt), gamma
+
+
+def test_free_pair_self_propels_at_point_vortex_speed():
+    d, gamma = 0.28, 2.0
+    sim = _far_pair_sim()
+    vel, _ = _pair_speed(sim, gamma=gamma, d=d)
+    expected = gamma / (2 * math.pi * d)
+    assert vel[1] == pytest.approx(expected, rel=0.01)  # travels along +z as injected
+    assert abs(vel[0]) < 0.01 * expected
+
+
+def test_pair_strength_inverts_regularized_kernel():
+    """With r_c = d/2 the regularized pair is 3% slower than point vortices: Γ accounts for it."""
+    d = 0.28
+    sim = _far_pair_sim(core_radius_chords=0.5 * d / C)
+    vel, gamma = _pair_speed(sim, speed=7.5, d=d)
+    assert vel[1] == pytest.approx(7.5, rel=0.005)
+    assert gamma / (2 * math.pi * d) == pytest.approx(7.5 * math.sqrt(1 + 1 / 16), rel=1e-9)
+    assert pair_strength_from_speed(7.5, d, 0.0) == pytest.approx(2 * math.pi * d * 7.5)
+
+
+def _perch_inputs(batch: int, steps: int, seed: int = 0):
+    """Pull-up elevator commands that drive the wing past α_crit, varied per instance."""
+    rng = np.random.default_rng(seed)
+    u = np.full((batch, steps), -3.0) + rng.normal(0.0, 2.0, (batch, steps))
+    u[:, steps // 3 :] = rng.normal(0.0, 2.0, (batch, steps - steps // 3))
+    x0 = np.tile([0.0, 0.0, 0.0, 0.0, 7.0, 0.0, 0.0], (batch, 1))
+    x0[:, 4] += rng.uniform(-1.0, 1.0, batch)
+    x0[:, 2] += rng.uniform(-0.05, 0.05, batch)
+    return x0, u
+
+
+def test_kelvin_holds_every_step_with_decay_merging_and_disturbance():
+    sim = Simulator(GLIDER, VPMParams(decay_rate=0.5, max_wake=20), 0.01)
+    x0, u = _perch_inputs(4, 100)
+    state = sim.initial_state(x0)
+    state.inject_pair((2.0, -0.6), math.pi / 2, 0.28, 3.0)
+    res = sim.rollout(state, u)
+    assert res.shed.any() and not res.shed.all()  # both shedding modes were exercised
+    assert state.wake_count.max() == 20  # merging was active
+    assert np.abs(res.total_circulation).max() < 1e-9
+    assert np.abs(res.bound_circulation).max() > 1e-2  # not trivially zero
+    np.testing.assert_allclose(state.total_circulation(), 0.0, atol=1e-9)
+
+
+def test_instance_of_a_batch_equals_a_single_run():
+    sim = Simulator(GLIDER, VPMParams(max_wake=30), 0.01)
+    x0, u = _perch_inputs(64, 60, seed=1)
+    batch = sim.rollout(sim.initial_state(x0), u)
+    assert np.ptp(batch.traj[:, -1, 0]) > 0.1  # the inputs really differ
+    for b in (0, 17, 63):
+        single = sim.rollout(sim.initial_state(x0[b]), u[b])
+        for name in ("traj", "force", "moment", "bound_circulation", "impulse"):
+            np.testing.assert_allclose(
+                getattr(batch, name)[b], getattr(single, name)[0], rtol=0, atol=1e-12
+            )
+
+
+def _sparse_wake_state(sim: Simulator, n: int, rng):
+    """A state with n far-apart weak wake particles (they barely move) and one pair."""
+    state = sim.initial_state(np.zeros(7))
+    state.wake_pos[0, :n] = rng.uniform(-1.0, 1.0, (n, 2)) * 50.0 + [200.0, 0.0]
+    state.wake_gamma[0, :n] = rng.uniform(-1e-3, 1e-3, n)
+    state.wake_gamma[0, :n] -= state.wake_gamma[0, :n].mean()  # Kelvin: no bound Γ yet
+    state.wake_count[0] = n
+    state.inject_pair((-100.0, 0.0), math.pi / 2, 0.28, 2.0)
+    return state
+
+
+@pytest.mark.parametrize("rule", ["weighted", "mean"])
+def test_merging_combines_the_two_oldest_and_caps_the_count(rule):
+    n_max = 12
+    sim = _make(0.01, max_wake=n_max, merge_rule=rule)
+    rng = np.random.default_rng(3)
+    state = _sparse_wake_state(sim, n_max, rng)
+    before_pos = state.wake_pos[0, :n_max].copy()
+    before_gam = state.wake_gamma[0, :n_max].copy()
+    dist_gam = state.disturbance_gamma.copy()
+    sim.rollout(state, kinematics=np.zeros((1, 7)))  # one step sheds one TEV → one merge
+    assert state.wake_count[0] == n_max
+    g0, g1 = before_gam[:2]
+    assert state.wake_gamma[0, 0] == pytest.approx(g0 + g1, abs=1e-15)
+    w = np.array([abs(g0), abs(g1)]) if rule == "weighted" else np.ones(2)
+    expected = (w[0] * before_pos[0] + w[1] * before_pos[1]) / w.sum()
+    np.testing.assert_allclose(state.wake_pos[0, 0], expected, atol=1e-6)
+    # The rest moved down one slot, oldest first; the new TEV is last.
+    np.testing.assert_allclose(state.wake_gamma[0, 1 : n_max - 1], before_gam[2:], atol=1e-15)
+    # Circulation is conserved and the disturbance is untouched by merging.
+    np.testing.assert_allclose(state.total_circulation(), 0.0, atol=1e-12)
+    np.testing.assert_array_equal(state.disturbance_gamma, dist_gam)
+    assert state.disturbance_active[0, 0] == 1
+
+
+def test_disturbance_is_never_merged_over_a_long_flight():
+    sim = Simulator(GLIDER, VPMParams(max_wake=8), 0.01)
+    x0, u = _perch_inputs(1, 80)
+    state = sim.initial_state(x0)
+    state.inject_pair((30.0, 0.0), math.pi / 2, 0.28, 2.0)
+    res = sim.rollout(state, u, record_wake=True)
+    assert res.wake.count.max() == 8
+    assert state.disturbance_active[0, 0] == 1
+    assert state.disturbance_gamma[0, 0] == 2.0 and state.disturbance_gamma[0, 1] == -2.0
+
+
+@pytest.mark.parametrize("center_x, removed", [(-0.0375, True), (1.0, False)])
+def test_disturbance_pair_vanishes_when_it_crosses_the_chord(center_x, removed):
+    """A pair rising under a stationary plate (chord from x = 0.0375 to -0.1125 m) dies on
+    crossing the chord line offset 2% of c below it; one passing beside the wing lives."""
+    sim = _make(0.005, max_wake=200)
+    state = sim.initial_state(np.zeros(7))
+    sim.inject_disturbance(state, (center_x, -0.5), math.pi / 2, 0.28, 7.5)
+    res = sim.rollout(state, kinematics=np.zeros((30, 7)), record_wake=True)
+    alive = res.wake.disturbance_active[0, :, 0]
+    z_mid = res.wake.disturbance_pos[0, :, :2, 1].mean(axis=1)
+    if removed:
+        k = int(np.argmin(alive))
+        assert alive[k] == 0 and alive[:k].all() and not alive[k:].any()
+        # It died at the step its centre crossed z = -0.02c (it moves ~3.75 cm per step).
+        assert z_mid[k - 1] < -0.02 * C < z_mid[k - 1] + 7.5 * 1.1 * sim.dt
+    else:
+        assert alive.all() and z_mid[-1] > 0.1
+    assert np.abs(res.total_circulation).max() < 1e-9
+
+
+def test_flat_plate_wing_is_the_quasi_static_formula():
+    sim = _make(0.01, wing_model="flat_plate")
+    xg = np.array([0.0, 0.0, 0.3, 0.0, 6.0, -1.0, 0.0])
+    res = sim.rollout(sim.initial_state(xg), np.zeros(1))
+    alpha = 0.3 - math.atan2(-1.0, 6.0)
+    expected = GLIDER.air_density * GLIDER.wing_area * math.sin(alpha) * 37.0
+    np.testing.assert_allclose(
+        res.force[0, 0], expected * np.array([-math.sin(0.3), math.cos(0.3)]), rtol=1e-12
+    )
+    assert res.alpha[0, 0] == pytest.approx(alpha)
+    assert res.moment[0, 0] == 0.0 and res.shed[0, 0] == 0
