@@ -135,10 +135,13 @@ def _pair_speed(sim: Simulator, gamma=None, speed=None, d=0.28, steps=200):
         gamma = sim.inject_disturbance(state, (100.0, 0.0), math.pi / 2, d, speed)
     else:
         state.inject_pair((100.0, 0.0), math.pi / 2, d, gamma)
-    mid0 = state.disturbance_pos[0, :2].mean(axis=0)
+    def midpoint():
+        return np.array([state.disturbance_x[0, :2].mean(), state.disturbance_z[0, :2].mean()])
+
+    mid0 = midpoint()
     sim.rollout(state, kinematics=np.zeros((steps, 7)))
     assert state.disturbance_active[0, 0] == 1
-    disp = state.disturbance_pos[0, :2].mean(axis=0) - mid0
+    disp = midpoint() - mid0
     return disp / (steps * sim.dt), gamma
 
 
@@ -201,7 +204,8 @@ def test_instance_of_a_batch_equals_a_single_run():
 def _sparse_wake_state(sim: Simulator, n: int, rng):
     """A state with n far-apart weak wake particles (they barely move) and one pair."""
     state = sim.initial_state(np.zeros(7))
-    state.wake_pos[0, :n] = rng.uniform(-1.0, 1.0, (n, 2)) * 50.0 + [200.0, 0.0]
+    state.wake_x[0, :n] = rng.uniform(-1.0, 1.0, n) * 50.0 + 200.0
+    state.wake_z[0, :n] = rng.uniform(-1.0, 1.0, n) * 50.0
     state.wake_gamma[0, :n] = rng.uniform(-1e-3, 1e-3, n)
     state.wake_gamma[0, :n] -= state.wake_gamma[0, :n].mean()  # Kelvin: no bound Γ yet
     state.wake_count[0] = n
@@ -215,7 +219,7 @@ def test_merging_combines_the_two_oldest_and_caps_the_count(rule):
     sim = _make(0.01, max_wake=n_max, merge_rule=rule)
     rng = np.random.default_rng(3)
     state = _sparse_wake_state(sim, n_max, rng)
-    before_pos = state.wake_pos[0, :n_max].copy()
+    before_pos = np.stack([state.wake_x[0, :n_max], state.wake_z[0, :n_max]], -1)
     before_gam = state.wake_gamma[0, :n_max].copy()
     dist_gam = state.disturbance_gamma.copy()
     sim.rollout(state, kinematics=np.zeros((1, 7)))  # one step sheds one TEV → one merge
@@ -224,7 +228,7 @@ def test_merging_combines_the_two_oldest_and_caps_the_count(rule):
     assert state.wake_gamma[0, 0] == pytest.approx(g0 + g1, abs=1e-15)
     w = np.array([abs(g0), abs(g1)]) if rule == "weighted" else np.ones(2)
     expected = (w[0] * before_pos[0] + w[1] * before_pos[1]) / w.sum()
-    np.testing.assert_allclose(state.wake_pos[0, 0], expected, atol=1e-6)
+    np.testing.assert_allclose([state.wake_x[0, 0], state.wake_z[0, 0]], expected, atol=1e-6)
     # The rest moved down one slot, oldest first; the new TEV is last.
     np.testing.assert_allclose(state.wake_gamma[0, 1 : n_max - 1], before_gam[2:], atol=1e-15)
     # Circulation is conserved and the disturbance is untouched by merging.
@@ -253,7 +257,7 @@ def test_disturbance_pair_vanishes_when_it_crosses_the_chord(center_x, removed):
     sim.inject_disturbance(state, (center_x, -0.5), math.pi / 2, 0.28, 7.5)
     res = sim.rollout(state, kinematics=np.zeros((30, 7)), record_wake=True)
     alive = res.wake.disturbance_active[0, :, 0]
-    z_mid = res.wake.disturbance_pos[0, :, :2, 1].mean(axis=1)
+    z_mid = res.wake.z[0, :, :2].mean(axis=1)
     if removed:
         k = int(np.argmin(alive))
         assert alive[k] == 0 and alive[:k].all() and not alive[k:].any()

@@ -20,7 +20,6 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-import taichi as ti
 
 #: Shedding modes: index into the stacked inverse influence matrices.
 ATTACHED, SEPARATED = 0, 1
@@ -137,16 +136,3 @@ def pair_positions(
     c = np.asarray(center, dtype=float)
     return c + side, c - side
 
-
-@ti.func
-def induced_regularized(d, gamma, rc4):
-    """u = Γ ẑ×d / (2π √(r_c⁴ + r⁴)) at offset d from a wake vortex (Eq. regularized_kernel)."""
-    r2 = d.norm_sqr()
-    return gamma * ti.Vector([-d[1], d[0]]) / (2.0 * math.pi * ti.sqrt(rc4 + r2 * r2))
-
-
-@ti.func
-def induced_singular(d, gamma, floor2):
-    """u = Γ ẑ×d / (2π r²) at offset d from a bound vortex (Eq. kernel), r² floored at r_c²."""
-    r2 = ti.max(d.norm_sqr(), floor2)
-    return gamma * ti.Vector([-d[1], d[0]]) / (2.0 * math.pi * r2)

@@ -133,10 +133,10 @@ def log_wake(rec: rr.RecordingStream, run: Run) -> None:
     if wake is None:
         return
     idx = _time_columns(run.times)
-    counts = wake.count[0]
-    live = np.arange(wake.gamma.shape[2])[None, :] < counts[:, None]
-    pos, gam = wake.pos[0][live], wake.gamma[0][live]
-    colors = np.where(gam[:, None] > 0, CCW, CW).astype(np.uint8)
+    w0, counts = wake.wake0, wake.count[0]
+    live = np.arange(wake.x.shape[2] - w0)[None, :] < counts[:, None]
+    pos = np.stack([wake.x[0, :, w0:][live], wake.z[0, :, w0:][live]], -1)
+    colors = np.where(wake.gamma[0, :, w0:][live][:, None] > 0, CCW, CW).astype(np.uint8)
     rec.send_columns(
         f"{SCENE}/wake",
         indexes=idx,
@@ -146,8 +146,8 @@ def log_wake(rec: rr.RecordingStream, run: Run) -> None:
     )
     active = np.repeat(wake.disturbance_active[0], 2, axis=1) != 0
     if active.any():
-        dpos = wake.disturbance_pos[0][active]
-        plus = np.broadcast_to(np.arange(active.shape[1]) % 2 == 0, active.shape)[active]
+        dpos = np.stack([wake.x[0, :, :w0][active], wake.z[0, :, :w0][active]], -1)
+        plus = np.broadcast_to(np.arange(w0) % 2 == 0, active.shape)[active]
         dcol = np.where(plus[:, None], DIST_CCW, DIST_CW).astype(np.uint8)
         rec.send_columns(
             f"{SCENE}/disturbance",

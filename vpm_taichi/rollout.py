@@ -20,26 +20,32 @@ from .model import (
     pair_positions,
     pair_strength_from_speed,
 )
-from .rollout_kernels import rollout_kernel_for
+from .rollout_kernels import LANES, rollout_kernel_for
 from .runtime import runtime_dtype, runtime_fp
+
+
+def free_slots(vpm: VPMParams) -> int:
+    """P: 2D disturbance + C wake slots, rounded up to the kernel's gather width."""
+    return -(-(2 * vpm.max_disturbance_pairs + vpm.wake_capacity) // LANES) * LANES
 
 
 @dataclass
 class BatchState:
     """Full model state of B instances (paper: x = [x_g, r_w, Γ_B, Γ_W], plus counts and flags).
 
-    Shapes: glider (B, 7); gamma_bound (B, N_b); wake_pos (B, C, 2) oldest first;
-    wake_gamma (B, C); wake_count (B,); disturbance_pos (B, 2D, 2), the pair q at rows 2q
-    (+Γ) and 2q+1 (-Γ); disturbance_gamma (B, 2D); disturbance_active (B, D).
+    Shapes: glider (B, 7); gamma_bound (B, N_b); vortex_x, vortex_z, vortex_gamma (B, P) with
+    P = 2D + C free-vortex slots: [0, 2D) the disturbance pairs (pair q at 2q (+Γ) and 2q+1
+    (-Γ), Γ = 0 once removed), [2D, 2D + wake_count) the wake, oldest first, Γ = 0 beyond;
+    wake_count (B,); disturbance_active (B, D). The `wake_*` and `disturbance_*` properties
+    are views into the slot ranges.
     """
 
     glider: np.ndarray
     gamma_bound: np.ndarray
-    wake_pos: np.ndarray
-    wake_gamma: np.ndarray
+    vortex_x: np.ndarray
+    vortex_z: np.ndarray
+    vortex_gamma: np.ndarray
     wake_count: np.ndarray
-    disturbance_pos: np.ndarray
-    disturbance_gamma: np.ndarray
     disturbance_active: np.ndarray
 
     @classmethod
@@ -48,23 +54,49 @@ class BatchState:
         xg = np.array(np.atleast_2d(glider), dtype=dtype)
         if xg.shape[1] != NX:
             raise ValueError(f"glider state must have {NX} entries, got {xg.shape[1]}")
-        nb = vpm.bound_vortices
-        n = xg.shape[0]
-        d = vpm.max_disturbance_pairs
+        n, d = xg.shape[0], vpm.max_disturbance_pairs
+        slots = free_slots(vpm)
         return cls(
             glider=xg,
-            gamma_bound=np.zeros((n, nb), dtype),
-            wake_pos=np.zeros((n, vpm.wake_capacity, 2), dtype),
-            wake_gamma=np.zeros((n, vpm.wake_capacity), dtype),
+            gamma_bound=np.zeros((n, vpm.bound_vortices), dtype),
+            vortex_x=np.zeros((n, slots), dtype),
+            vortex_z=np.zeros((n, slots), dtype),
+            vortex_gamma=np.zeros((n, slots), dtype),
             wake_count=np.zeros(n, np.int32),
-            disturbance_pos=np.zeros((n, 2 * d, 2), dtype),
-            disturbance_gamma=np.zeros((n, 2 * d), dtype),
             disturbance_active=np.zeros((n, d), np.int32),
         )
 
     @property
     def batch(self) -> int:
         return self.glider.shape[0]
+
+    @property
+    def _wake0(self) -> int:
+        return 2 * self.disturbance_active.shape[1]
+
+    @property
+    def wake_x(self) -> np.ndarray:
+        return self.vortex_x[:, self._wake0 :]
+
+    @property
+    def wake_z(self) -> np.ndarray:
+        return self.vortex_z[:, self._wake0 :]
+
+    @property
+    def wake_gamma(self) -> np.ndarray:
+        return self.vortex_gamma[:, self._wake0 :]
+
+    @property
+    def disturbance_x(self) -> np.ndarray:
+        return self.vortex_x[:, : self._wake0]
+
+    @property
+    def disturbance_z(self) -> np.ndarray:
+        return self.vortex_z[:, : self._wake0]
+
+    @property
+    def disturbance_gamma(self) -> np.ndarray:
+        return self.vortex_gamma[:, : self._wake0]
 
     def copy(self) -> BatchState:
         return BatchState(**{f.name: getattr(self, f.name).copy() for f in fields(self)})
@@ -85,33 +117,32 @@ class BatchState:
         q = free.argmax(axis=1)
         plus, minus = pair_positions(center, direction, separation)
         rows = np.arange(self.batch)
-        self.disturbance_pos[rows, 2 * q] = plus
-        self.disturbance_pos[rows, 2 * q + 1] = minus
-        self.disturbance_gamma[rows, 2 * q] = gamma
-        self.disturbance_gamma[rows, 2 * q + 1] = -gamma
+        for slot, pos, g in ((2 * q, plus, gamma), (2 * q + 1, minus, -gamma)):
+            self.vortex_x[rows, slot] = pos[0]
+            self.vortex_z[rows, slot] = pos[1]
+            self.vortex_gamma[rows, slot] = g
         self.disturbance_active[rows, q] = 1
 
     def total_circulation(self) -> np.ndarray:
         """Σ Γ over bound, wake and live disturbance vortices, (B,)."""
-        live = np.arange(self.wake_gamma.shape[1])[None, :] < self.wake_count[:, None]
-        dist = np.repeat(self.disturbance_active, 2, axis=1) != 0
-        return (
-            self.gamma_bound.sum(axis=1)
-            + np.where(live, self.wake_gamma, 0).sum(axis=1)
-            + np.where(dist, self.disturbance_gamma, 0).sum(axis=1)
-        )
+        return self.gamma_bound.sum(axis=1) + self.vortex_gamma.sum(axis=1)
 
 
 @dataclass
 class WakeHistory:
-    """Wake after each step: pos (B, T, C, 2), gamma (B, T, C), count (B, T),
-    disturbance_pos (B, T, 2D, 2), disturbance_active (B, T, D)."""
+    """Free vortices after each step: x, z, gamma (B, T, P) in the slots of `BatchState`,
+    count (B, T) live wake vortices, disturbance_active (B, T, D)."""
 
-    pos: np.ndarray
+    x: np.ndarray
+    z: np.ndarray
     gamma: np.ndarray
     count: np.ndarray
-    disturbance_pos: np.ndarray
     disturbance_active: np.ndarray
+
+    @property
+    def wake0(self) -> int:
+        """First wake slot (the disturbance slots come first)."""
+        return 2 * self.disturbance_active.shape[2]
 
 
 @dataclass
@@ -220,40 +251,38 @@ class Simulator:
             steps = u.shape[1]
             kin = np.zeros((1, 1, NX), self.dtype)
         self._check_state(state)
-        dt_ = self.dtype
-        cap = state.wake_pos.shape[1]
-        n_dist = state.disturbance_active.shape[1]
-        t_rec = steps if record_wake else 1
-        n_rec = n if record_wake else 1
+        ft = self.dtype
+        slots = state.vortex_x.shape[1]
+        n_pairs = state.disturbance_active.shape[1]
+        rec_shape = (n, steps) if record_wake else (1, 1)
         snaps = WakeHistory(
-            pos=np.zeros((n_rec, t_rec, cap if record_wake else 1, 2), dt_),
-            gamma=np.zeros((n_rec, t_rec, cap if record_wake else 1), dt_),
-            count=np.zeros((n_rec, t_rec), np.int32),
-            disturbance_pos=np.zeros((n_rec, t_rec, 2 * n_dist, 2), dt_),
-            disturbance_active=np.zeros((n_rec, t_rec, n_dist), np.int32),
+            x=np.zeros((*rec_shape, slots if record_wake else 1), ft),
+            z=np.zeros((*rec_shape, slots if record_wake else 1), ft),
+            gamma=np.zeros((*rec_shape, slots if record_wake else 1), ft),
+            count=np.zeros(rec_shape, np.int32),
+            disturbance_active=np.zeros((*rec_shape, n_pairs), np.int32),
         )
         res = RolloutResult(
-            traj=np.zeros((n, steps + 1, NX), dt_),
-            force=np.zeros((n, steps, 2), dt_),
-            moment=np.zeros((n, steps), dt_),
-            alpha=np.zeros((n, steps), dt_),
+            traj=np.zeros((n, steps + 1, NX), ft),
+            force=np.zeros((n, steps, 2), ft),
+            moment=np.zeros((n, steps), ft),
+            alpha=np.zeros((n, steps), ft),
             shed=np.zeros((n, steps), np.int32),
-            bound_circulation=np.zeros((n, steps), dt_),
-            total_circulation=np.zeros((n, steps), dt_),
-            impulse=np.zeros((n, steps, 2), dt_),
+            bound_circulation=np.zeros((n, steps), ft),
+            total_circulation=np.zeros((n, steps), ft),
+            impulse=np.zeros((n, steps, 2), ft),
         )
-        circ = np.zeros((n, steps, 2), dt_)
-        m = self.vpm.bound_vortices + 2
+        circ = np.zeros((n, steps, 2), ft)
+        m, nb = self.vpm.bound_vortices + 2, self.vpm.bound_vortices
         self._kernel(
             self._params,
             self._kinv,
             state.glider,
             state.gamma_bound,
-            state.wake_pos,
-            state.wake_gamma,
+            state.vortex_x,
+            state.vortex_z,
+            state.vortex_gamma,
             state.wake_count,
-            state.disturbance_pos,
-            state.disturbance_gamma,
             state.disturbance_active,
             u,
             kin,
@@ -264,14 +293,17 @@ class Simulator:
             res.shed,
             circ,
             res.impulse,
-            snaps.pos,
+            snaps.x,
+            snaps.z,
             snaps.gamma,
             snaps.count,
-            snaps.disturbance_pos,
             snaps.disturbance_active,
-            np.zeros((n, m), dt_),
-            np.zeros((n, m), dt_),
-            np.zeros((n, cap + 2 * n_dist, 2), dt_),
+            np.zeros((n, m), ft),
+            np.zeros((n, m), ft),
+            np.zeros((n, nb), ft),
+            np.zeros((n, nb), ft),
+            np.zeros((n, slots), ft),
+            np.zeros((n, slots), ft),
             kinematics is not None,
             self.vpm.wing_model == "vpm",
             self.vpm.merge_rule == "weighted",
@@ -284,10 +316,10 @@ class Simulator:
         return res
 
     def _check_state(self, state: BatchState) -> None:
-        expect = (self.vpm.bound_vortices, self.vpm.wake_capacity)
-        got = (state.gamma_bound.shape[1], state.wake_pos.shape[1])
+        expect = (self.vpm.bound_vortices, free_slots(self.vpm), self.vpm.max_disturbance_pairs)
+        got = (state.gamma_bound.shape[1], state.vortex_x.shape[1], state.disturbance_active.shape[1])
         if got != expect:
-            raise ValueError(f"state was built for (N_b, capacity) = {got}, model has {expect}")
+            raise ValueError(f"state was built for (N_b, P, D) = {got}, the model has {expect}")
         for f in fields(state):
             a = getattr(state, f.name)
             want = np.int32 if f.name in ("wake_count", "disturbance_active") else self.dtype

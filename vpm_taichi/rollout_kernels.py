@@ -1,14 +1,18 @@
 """Taichi kernel of the batched glider + VPM rollout: one launch advances B instances T steps.
 
-Dimensions: B instances, T steps, N_b bound vortices, C = N_w,max + 2 wake slots,
-D disturbance pairs (2D vortices), M = N_b + 2 surface unknowns. Floats follow the runtime's
-default_fp (f32 to plan, f64 to validate). Each instance runs serially on one thread; the
-outer loop is padded so that every Taichi task holds exactly one instance (DESIGN.md).
+Dimensions: B instances, T steps, N_b bound vortices, D disturbance pairs, C = N_w,max + 2
+wake slots, P = 2D + C free-vortex slots, M = N_b + 2 surface unknowns. Free vortices are
+stored structure-of-arrays, (B, P) each for x, z and Γ: slots [0, 2D) hold the disturbance
+pairs (pair q at 2q, 2q+1; Γ = 0 once removed), slots [2D, 2D + N_w) the wake, oldest first,
+and every slot past the live ones holds Γ = 0. The pair loops are then branch-free gathers over
+contiguous memory, which LLVM vectorizes. Floats follow the runtime's default_fp (f32 to
+plan, f64 to validate). Each instance runs serially on one thread; the outer loop is padded
+so that every Taichi task holds exactly one instance (DESIGN.md).
 
 One step, in order (the state after it satisfies Kelvin exactly):
 decay wake → no-through-flow + Kelvin solve → shed LEV/TEV into the wake → unsteady-Bernoulli
-loads → glider step → convect wake and disturbances (wake + bound) → merge the oldest →
-remove disturbance pairs that cross the chord.
+loads → glider step → velocities of all free vortices (free + bound) → remove disturbance
+pairs that cross the chord → convect (Euler) → merge the two oldest wake vortices.
 """
 
 # No `from __future__ import annotations`: Taichi reads the annotations at decoration time.
@@ -20,55 +24,49 @@ import taichi as ti
 
 from .glider import NX, THETA, THETADOT, cross2, flat_plate_force, glider_step, plate_normal
 from .glider import wing_kinematics as _wing_kinematics
-from .model import induced_regularized, induced_singular
 
 #: Taichi cuts a parallel loop into tasks of at least 512 iterations, so `for b in range(B)`
 #: with B ≤ 512 would run on one thread: pad the loop so each task holds one instance.
 TASK_PAD = 512
+#: Gather loops run to a multiple of this many slots: the slots past the live ones hold Γ = 0,
+#: so the extra pairs add exactly zero while the vectorized loop body covers the whole range.
+LANES = 16
+INV_2PI = 1.0 / (2.0 * math.pi)
 
 
 @ti.func
-def vec2(a: ti.template(), i, j):
-    return ti.Vector([a[i, j, 0], a[i, j, 1]])
+def free_velocity(b, x, z, px: ti.template(), pz: ti.template(), pg: ti.template(), n, rc4):
+    """Velocity at (x, z) of free vortices [0, n), regularized: Γ ẑ×d / (2π √(r_c⁴ + r⁴))."""
+    ux = 0.0
+    uz = 0.0
+    for j in range(n):
+        dx = x - px[b, j]
+        dz = z - pz[b, j]
+        r2 = dx * dx + dz * dz
+        f = pg[b, j] / ti.sqrt(rc4 + r2 * r2)
+        ux -= f * dz
+        uz += f * dx
+    return ti.Vector([ux, uz]) * INV_2PI
 
 
 @ti.func
-def rot90(v):
-    """ẑ × v."""
-    return ti.Vector([-v[1], v[0]])
+def bound_velocity(b, x, z, bx: ti.template(), bz: ti.template(), gb: ti.template(), n, floor2):
+    """Velocity at (x, z) of the bound vortices, singular kernel Γ ẑ×d / (2π r²), r² ≥ r_c²."""
+    ux = 0.0
+    uz = 0.0
+    for j in range(n):
+        dx = x - bx[b, j]
+        dz = z - bz[b, j]
+        f = gb[b, j] / ti.max(dx * dx + dz * dz, floor2)
+        ux -= f * dz
+        uz += f * dx
+    return ti.Vector([ux, uz]) * INV_2PI
 
 
 @ti.func
-def free_velocity(
-    b,
-    r,
-    wpos: ti.template(),
-    wgam: ti.template(),
-    nw,
-    dpos: ti.template(),
-    dgam: ti.template(),
-    dact: ti.template(),
-    rc4,
-):
-    """Velocity at r induced by the wake and active disturbance vortices (regularized)."""
-    v = ti.Vector([0.0, 0.0])
-    for j in range(nw):
-        v += induced_regularized(r - vec2(wpos, b, j), wgam[b, j], rc4)
-    for k in range(dact.shape[1]):
-        if dact[b, k] != 0:
-            for m in ti.static(range(2)):
-                v += induced_regularized(r - vec2(dpos, b, 2 * k + m), dgam[b, 2 * k + m], rc4)
-    return v
-
-
-@ti.func
-def bound_velocity(b, r, r_le, e_t, gam_b: ti.template(), p):
-    """Velocity at r induced by the bound vortices (singular kernel, r² floored)."""
-    v = ti.Vector([0.0, 0.0])
-    for j in range(p.n_bound):
-        rb = r_le + ((j + 0.5) * p.panel_length) * e_t
-        v += induced_singular(r - rb, gam_b[b, j], p.bound_floor2)
-    return v
+def lane_padded(n, cap):
+    """n rounded up to a multiple of LANES, at most cap."""
+    return ti.min((n + LANES - 1) // LANES * LANES, cap)
 
 
 @ti.func
@@ -131,13 +129,12 @@ def _build(fp):
         p: Params,
         kinv: ti.types.ndarray(),  # (2, M, M) inverse influence, [attached, separated]
         xg: ti.types.ndarray(),  # (B, 7) glider state, in/out
-        gam_b: ti.types.ndarray(),  # (B, N_b) Γ_B, in/out
-        wpos: ti.types.ndarray(),  # (B, C, 2) wake positions, oldest first, in/out
-        wgam: ti.types.ndarray(),  # (B, C) Γ_W, in/out
-        wcount: ti.types.ndarray(),  # (B,) live wake particles, in/out
-        dpos: ti.types.ndarray(),  # (B, 2D, 2) disturbance vortices, in/out
-        dgam: ti.types.ndarray(),  # (B, 2D)
-        dact: ti.types.ndarray(),  # (B, D) pair alive flags, in/out
+        gb: ti.types.ndarray(),  # (B, N_b) Γ_B, in/out
+        px: ti.types.ndarray(),  # (B, P) free vortex x [m], in/out
+        pz: ti.types.ndarray(),  # (B, P) free vortex z [m], in/out
+        pg: ti.types.ndarray(),  # (B, P) free vortex Γ [m²/s], in/out
+        wcount: ti.types.ndarray(),  # (B,) live wake vortices N_w, in/out
+        dact: ti.types.ndarray(),  # (B, D) disturbance pair alive flags, in/out
         u: ti.types.ndarray(),  # (B, T) elevator rate commands [rad/s]
         kin: ti.types.ndarray(),  # (B, T, 7) prescribed glider states (prescribed mode only)
         traj: ti.types.ndarray(),  # (B, T+1, 7) out
@@ -147,14 +144,17 @@ def _build(fp):
         shed_out: ti.types.ndarray(),  # (B, T) LEV shed flag, out
         circ: ti.types.ndarray(),  # (B, T, 2) [ΣΓ_B, Σ all Γ], out
         impulse: ti.types.ndarray(),  # (B, T, 2) Σ Γ_k (z_k, -x_k) per unit span, out
-        snap_wpos: ti.types.ndarray(),  # (B, T, C, 2) wake after each step (record only)
-        snap_wgam: ti.types.ndarray(),  # (B, T, C)
-        snap_wcount: ti.types.ndarray(),  # (B, T)
-        snap_dpos: ti.types.ndarray(),  # (B, T, 2D, 2)
+        snap_px: ti.types.ndarray(),  # (B, T, P) free vortices after each step (record only)
+        snap_pz: ti.types.ndarray(),  # (B, T, P)
+        snap_pg: ti.types.ndarray(),  # (B, T, P)
+        snap_count: ti.types.ndarray(),  # (B, T)
         snap_dact: ti.types.ndarray(),  # (B, T, D)
         s_rhs: ti.types.ndarray(),  # (B, M) scratch: right-hand side
         s_gam: ti.types.ndarray(),  # (B, M) scratch: surface circulations
-        s_vel: ti.types.ndarray(),  # (B, C + 2D, 2) scratch: particle velocities
+        s_bx: ti.types.ndarray(),  # (B, N_b) scratch: bound vortex positions
+        s_bz: ti.types.ndarray(),  # (B, N_b)
+        s_ux: ti.types.ndarray(),  # (B, P) scratch: free vortex velocities
+        s_uz: ti.types.ndarray(),  # (B, P)
         prescribed: ti.template(),
         vpm_wing: ti.template(),
         weighted_merge: ti.template(),
@@ -162,13 +162,14 @@ def _build(fp):
     ):
         n_inst = xg.shape[0]
         n_steps = u.shape[1]
-        cap = wpos.shape[1]
         n_pairs = dact.shape[1]
+        wake0 = 2 * n_pairs  # first wake slot
+        n_slots = px.shape[1]
         nb = p.n_bound
         for k in range(n_inst * TASK_PAD):
             if k % TASK_PAD == 0:
                 b = k // TASK_PAD
-                g = ti.Vector.zero(float, NX)
+                g = ti.Vector.zero(fp, NX)
                 for i in ti.static(range(NX)):
                     g[i] = xg[b, i]
                 nw = wcount[b]
@@ -190,19 +191,22 @@ def _build(fp):
                     if ti.static(vpm_wing):
                         if ti.abs(alpha) > p.alpha_crit:
                             shed = 1
-                        for j in range(nw):
-                            wgam[b, j] *= p.decay_factor
+                        n_free = wake0 + nw
                         free_total = 0.0
-                        for j in range(nw):
-                            free_total += wgam[b, j]
-                        for q in range(n_pairs):
-                            if dact[b, q] != 0:
-                                free_total += dgam[b, 2 * q] + dgam[b, 2 * q + 1]
-                        # No-through-flow at each collocation point, ṽ = v_wake - v_plate.
+                        for j in range(n_free):
+                            if j >= wake0:
+                                pg[b, j] = pg[b, j] * p.decay_factor
+                            free_total += pg[b, j]
+                        for i in range(nb):
+                            rb = r_le + ((i + 0.5) * p.panel_length) * e_t
+                            s_bx[b, i] = rb[0]
+                            s_bz[b, i] = rb[1]
+                        n_gather = lane_padded(n_free, n_slots)
+                        # No-through-flow at each collocation point, ṽ = v_free - v_plate.
                         for i in range(nb + 1):
                             r = r_le + (i * p.panel_length) * e_t
-                            v = free_velocity(b, r, wpos, wgam, nw, dpos, dgam, dact, p.rc4)
-                            v -= v_ref + w * rot90(r - r_ref)
+                            v = free_velocity(b, r[0], r[1], px, pz, pg, n_gather, p.rc4)
+                            v -= v_ref + w * ti.Vector([-(r - r_ref)[1], (r - r_ref)[0]])
                             s_rhs[b, i] = -v.dot(n)
                         s_rhs[b, nb + 1] = -free_total
                         for i in range(nb + 2):
@@ -214,47 +218,95 @@ def _build(fp):
                         # Shed vortices join the wake now: they are part of the flow at time t.
                         if shed != 0:
                             r = r_le + p.lev_s * e_t
-                            wpos[b, nw, 0] = r[0]
-                            wpos[b, nw, 1] = r[1]
-                            wgam[b, nw] = g_lev
-                            nw += 1
+                            px[b, n_free] = r[0]
+                            pz[b, n_free] = r[1]
+                            pg[b, n_free] = g_lev
+                            n_free += 1
                         r = r_le + p.tev_s * e_t
-                        wpos[b, nw, 0] = r[0]
-                        wpos[b, nw, 1] = r[1]
-                        wgam[b, nw] = s_gam[b, nb + 1]
-                        nw += 1
-                        # Unsteady Bernoulli, Δp_i = ρ[Γ_i/l_b ṽ·e_t + ∂/∂t Σ_{j≤i} Γ_j + Γ_LEV/Δt].
+                        px[b, n_free] = r[0]
+                        pz[b, n_free] = r[1]
+                        pg[b, n_free] = s_gam[b, nb + 1]
+                        n_free += 1
+                        nw = n_free - wake0
+                        n_gather = lane_padded(n_free, n_slots)
+                        # Unsteady Bernoulli: Δp_i = ρ[Γ_i/l_b ṽ·e_t + ∂/∂t Σ_{j≤i}Γ_j + Γ_LEV/Δt].
                         cum = 0.0
                         imp = ti.Vector([0.0, 0.0])
                         bound_total = 0.0
                         for i in range(nb):
-                            s_b = (i + 0.5) * p.panel_length
-                            rb = r_le + s_b * e_t
-                            v = free_velocity(b, rb, wpos, wgam, nw, dpos, dgam, dact, p.rc4)
-                            v -= v_ref + w * rot90(rb - r_ref)
+                            rb = ti.Vector([s_bx[b, i], s_bz[b, i]])
+                            v = free_velocity(b, rb[0], rb[1], px, pz, pg, n_gather, p.rc4)
+                            v -= v_ref + w * ti.Vector([-(rb - r_ref)[1], (rb - r_ref)[0]])
                             g_new = s_gam[b, i]
-                            cum += g_new - gam_b[b, i]
+                            cum += g_new - gb[b, i]
                             dp = p.air_density * (
                                 g_new / p.panel_length * v.dot(e_t) + (cum + g_lev) / p.dt
                             )
                             f = p.panel_length * p.span * dp
                             f_w += f * n
-                            m_w -= f * (s_b - p.ref_s)  # nose-up positive
-                            gam_b[b, i] = g_new
+                            m_w -= f * ((i + 0.5) * p.panel_length - p.ref_s)  # nose-up positive
+                            gb[b, i] = g_new
                             bound_total += g_new
                             imp += g_new * ti.Vector([rb[1], -rb[0]])
                         total = bound_total
-                        for j in range(nw):
-                            total += wgam[b, j]
-                            imp += wgam[b, j] * ti.Vector([wpos[b, j, 1], -wpos[b, j, 0]])
-                        for q in range(2 * n_pairs):
-                            if dact[b, q // 2] != 0:
-                                total += dgam[b, q]
-                                imp += dgam[b, q] * ti.Vector([dpos[b, q, 1], -dpos[b, q, 0]])
+                        for j in range(n_free):
+                            total += pg[b, j]
+                            imp += pg[b, j] * ti.Vector([pz[b, j], -px[b, j]])
                         circ[b, t, 0] = bound_total
                         circ[b, t, 1] = total
                         impulse[b, t, 0] = imp[0]
                         impulse[b, t, 1] = imp[1]
+                        # Velocities of every free vortex from free and bound vortices at time t.
+                        for i in range(n_free):
+                            x = px[b, i]
+                            z = pz[b, i]
+                            v = free_velocity(b, x, z, px, pz, pg, n_gather, p.rc4)
+                            v += bound_velocity(b, x, z, s_bx, s_bz, gb, nb, p.bound_floor2)
+                            s_ux[b, i] = v[0]
+                            s_uz[b, i] = v[1]
+                        # A pair dies when it, or its midpoint's path, crosses the offset chord.
+                        q1 = r_le - p.cut_offset * n
+                        q2 = q1 + p.chord * e_t
+                        for q in range(n_pairs):
+                            if dact[b, q] != 0:
+                                i0 = 2 * q
+                                i1 = 2 * q + 1
+                                a_old = ti.Vector([px[b, i0], pz[b, i0]])
+                                b_old = ti.Vector([px[b, i1], pz[b, i1]])
+                                a_new = a_old + p.dt * ti.Vector([s_ux[b, i0], s_uz[b, i0]])
+                                b_new = b_old + p.dt * ti.Vector([s_ux[b, i1], s_uz[b, i1]])
+                                mid_old = 0.5 * (a_old + b_old)
+                                mid_new = 0.5 * (a_new + b_new)
+                                if segments_cross(a_new, b_new, q1, q2) or segments_cross(
+                                    mid_old, mid_new, q1, q2
+                                ):
+                                    dact[b, q] = 0
+                                    pg[b, i0] = 0.0
+                                    pg[b, i1] = 0.0
+                        for i in range(n_free):
+                            px[b, i] = px[b, i] + s_ux[b, i] * p.dt
+                            pz[b, i] = pz[b, i] + s_uz[b, i] * p.dt
+                        # Merge the two oldest wake vortices while over N_w,max (the oldest
+                        # slot accumulates); the vacated last slot gets Γ = 0.
+                        while nw > p.max_wake:
+                            j0 = wake0
+                            g0 = pg[b, j0]
+                            g1 = pg[b, j0 + 1]
+                            a0 = 0.5
+                            if ti.static(weighted_merge):
+                                wsum = ti.abs(g0) + ti.abs(g1)
+                                if wsum > 0:
+                                    a0 = ti.abs(g0) / wsum
+                            px[b, j0] = a0 * px[b, j0] + (1.0 - a0) * px[b, j0 + 1]
+                            pz[b, j0] = a0 * pz[b, j0] + (1.0 - a0) * pz[b, j0 + 1]
+                            pg[b, j0] = g0 + g1
+                            last = wake0 + nw - 1
+                            for j in range(j0 + 1, last):
+                                px[b, j] = px[b, j + 1]
+                                pz[b, j] = pz[b, j + 1]
+                                pg[b, j] = pg[b, j + 1]
+                            pg[b, last] = 0.0
+                            nw -= 1
                     else:
                         f_w = flat_plate_force(g[THETA], v_ref, p.wing_area, p.air_density)
                     force[b, t, 0] = f_w[0]
@@ -262,70 +314,14 @@ def _build(fp):
                     moment[b, t] = m_w
                     alpha_out[b, t] = alpha
                     shed_out[b, t] = shed
-                    if ti.static(vpm_wing):
-                        # Convect wake and disturbances with the flow at time t (Euler).
-                        for j in range(nw):
-                            r = vec2(wpos, b, j)
-                            v = free_velocity(b, r, wpos, wgam, nw, dpos, dgam, dact, p.rc4)
-                            v += bound_velocity(b, r, r_le, e_t, gam_b, p)
-                            s_vel[b, j, 0] = v[0]
-                            s_vel[b, j, 1] = v[1]
-                        for q in range(2 * n_pairs):
-                            if dact[b, q // 2] != 0:
-                                r = vec2(dpos, b, q)
-                                v = free_velocity(b, r, wpos, wgam, nw, dpos, dgam, dact, p.rc4)
-                                v += bound_velocity(b, r, r_le, e_t, gam_b, p)
-                                s_vel[b, cap + q, 0] = v[0]
-                                s_vel[b, cap + q, 1] = v[1]
-                        for j in range(nw):
-                            for c in ti.static(range(2)):
-                                wpos[b, j, c] += s_vel[b, j, c] * p.dt
-                        # Merge the two oldest while over N_w,max: slot 0 accumulates.
-                        while nw > p.max_wake:
-                            g0 = wgam[b, 0]
-                            g1 = wgam[b, 1]
-                            a0 = 0.5
-                            if ti.static(weighted_merge):
-                                wsum = ti.abs(g0) + ti.abs(g1)
-                                if wsum > 0:
-                                    a0 = ti.abs(g0) / wsum
-                            for c in ti.static(range(2)):
-                                wpos[b, 0, c] = a0 * wpos[b, 0, c] + (1.0 - a0) * wpos[b, 1, c]
-                            wgam[b, 0] = g0 + g1
-                            for j in range(1, nw - 1):
-                                wgam[b, j] = wgam[b, j + 1]
-                                for c in ti.static(range(2)):
-                                    wpos[b, j, c] = wpos[b, j + 1, c]
-                            nw -= 1
-                        # A pair dies when it, or its midpoint's path, crosses the offset chord.
-                        q1 = r_le - p.cut_offset * n
-                        q2 = q1 + p.chord * e_t
-                        for q in range(n_pairs):
-                            if dact[b, q] != 0:
-                                a_old = vec2(dpos, b, 2 * q)
-                                b_old = vec2(dpos, b, 2 * q + 1)
-                                for c in ti.static(range(2)):
-                                    for m in ti.static(range(2)):
-                                        dpos[b, 2 * q + m, c] += s_vel[b, cap + 2 * q + m, c] * p.dt
-                                a_new = vec2(dpos, b, 2 * q)
-                                b_new = vec2(dpos, b, 2 * q + 1)
-                                mid_old = 0.5 * (a_old + b_old)
-                                mid_new = 0.5 * (a_new + b_new)
-                                if segments_cross(a_new, b_new, q1, q2) or segments_cross(
-                                    mid_old, mid_new, q1, q2
-                                ):
-                                    dact[b, q] = 0
                     if ti.static(not prescribed):
                         g = glider_step(g, u[b, t], f_w, m_w, p, p.dt)
                     if ti.static(record):
-                        snap_wcount[b, t] = nw
-                        for j in range(nw):
-                            snap_wgam[b, t, j] = wgam[b, j]
-                            for c in ti.static(range(2)):
-                                snap_wpos[b, t, j, c] = wpos[b, j, c]
-                        for q in range(2 * n_pairs):
-                            for c in ti.static(range(2)):
-                                snap_dpos[b, t, q, c] = dpos[b, q, c]
+                        snap_count[b, t] = nw
+                        for j in range(px.shape[1]):
+                            snap_px[b, t, j] = px[b, j]
+                            snap_pz[b, t, j] = pz[b, j]
+                            snap_pg[b, t, j] = pg[b, j]
                         for q in range(n_pairs):
                             snap_dact[b, t, q] = dact[b, q]
                 for i in ti.static(range(NX)):
