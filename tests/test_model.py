@@ -135,6 +135,7 @@ def _pair_speed(sim: Simulator, gamma=None, speed=None, d=0.28, steps=200):
         gamma = sim.inject_disturbance(state, (100.0, 0.0), math.pi / 2, d, speed)
     else:
         state.inject_pair((100.0, 0.0), math.pi / 2, d, gamma)
+
     def midpoint():
         return np.array([state.disturbance_x[0, :2].mean(), state.disturbance_z[0, :2].mean()])
 

@@ -135,4 +135,3 @@ def pair_positions(
     side = np.array([-e[1], e[0]]) * (separation / 2.0)
     c = np.asarray(center, dtype=float)
     return c + side, c - side
-

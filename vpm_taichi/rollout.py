@@ -20,21 +20,26 @@ from .model import (
     pair_positions,
     pair_strength_from_speed,
 )
+from . import rollout_kernels as K
 from .rollout_kernels import LANES, rollout_kernel_for
 from .runtime import runtime_dtype, runtime_fp
 
 
+def _round_up(n: int, k: int) -> int:
+    return -(-n // k) * k
+
+
 def free_slots(vpm: VPMParams) -> int:
     """P: 2D disturbance + C wake slots, rounded up to the kernel's gather width."""
-    return -(-(2 * vpm.max_disturbance_pairs + vpm.wake_capacity) // LANES) * LANES
+    return _round_up(2 * vpm.max_disturbance_pairs + vpm.wake_capacity, LANES)
 
 
 @dataclass
 class BatchState:
     """Full model state of B instances (paper: x = [x_g, r_w, Γ_B, Γ_W], plus counts and flags).
 
-    Shapes: glider (B, 7); gamma_bound (B, N_b); vortex_x, vortex_z, vortex_gamma (B, P) with
-    P = 2D + C free-vortex slots: [0, 2D) the disturbance pairs (pair q at 2q (+Γ) and 2q+1
+    Shapes: glider (B, 7); gamma_bound (B, N_b); vortices (B, 3, P), rows x, z [m] and
+    Γ [m²/s] (views `vortex_x`, `vortex_z`, `vortex_gamma`) over P ≥ 2D + C free-vortex slots: [0, 2D) the disturbance pairs (pair q at 2q (+Γ) and 2q+1
     (-Γ), Γ = 0 once removed), [2D, 2D + wake_count) the wake, oldest first, Γ = 0 beyond;
     wake_count (B,); disturbance_active (B, D). The `wake_*` and `disturbance_*` properties
     are views into the slot ranges.
@@ -42,9 +47,7 @@ class BatchState:
 
     glider: np.ndarray
     gamma_bound: np.ndarray
-    vortex_x: np.ndarray
-    vortex_z: np.ndarray
-    vortex_gamma: np.ndarray
+    vortices: np.ndarray
     wake_count: np.ndarray
     disturbance_active: np.ndarray
 
@@ -59,9 +62,7 @@ class BatchState:
         return cls(
             glider=xg,
             gamma_bound=np.zeros((n, vpm.bound_vortices), dtype),
-            vortex_x=np.zeros((n, slots), dtype),
-            vortex_z=np.zeros((n, slots), dtype),
-            vortex_gamma=np.zeros((n, slots), dtype),
+            vortices=np.zeros((n, 3, slots), dtype),
             wake_count=np.zeros(n, np.int32),
             disturbance_active=np.zeros((n, d), np.int32),
         )
@@ -69,6 +70,18 @@ class BatchState:
     @property
     def batch(self) -> int:
         return self.glider.shape[0]
+
+    @property
+    def vortex_x(self) -> np.ndarray:
+        return self.vortices[:, 0]
+
+    @property
+    def vortex_z(self) -> np.ndarray:
+        return self.vortices[:, 1]
+
+    @property
+    def vortex_gamma(self) -> np.ndarray:
+        return self.vortices[:, 2]
 
     @property
     def _wake0(self) -> int:
@@ -143,6 +156,10 @@ class WakeHistory:
     def wake0(self) -> int:
         """First wake slot (the disturbance slots come first)."""
         return 2 * self.disturbance_active.shape[2]
+
+    @classmethod
+    def from_snapshots(cls, snap: np.ndarray, flags: np.ndarray) -> WakeHistory:
+        return cls(snap[:, :, 0], snap[:, :, 1], snap[:, :, 2], flags[..., 0], flags[..., 1:])
 
 
 @dataclass
@@ -252,72 +269,55 @@ class Simulator:
             kin = np.zeros((1, 1, NX), self.dtype)
         self._check_state(state)
         ft = self.dtype
-        slots = state.vortex_x.shape[1]
+        slots = state.vortices.shape[2]
         n_pairs = state.disturbance_active.shape[1]
-        rec_shape = (n, steps) if record_wake else (1, 1)
-        snaps = WakeHistory(
-            x=np.zeros((*rec_shape, slots if record_wake else 1), ft),
-            z=np.zeros((*rec_shape, slots if record_wake else 1), ft),
-            gamma=np.zeros((*rec_shape, slots if record_wake else 1), ft),
-            count=np.zeros(rec_shape, np.int32),
-            disturbance_active=np.zeros((*rec_shape, n_pairs), np.int32),
-        )
-        res = RolloutResult(
-            traj=np.zeros((n, steps + 1, NX), ft),
-            force=np.zeros((n, steps, 2), ft),
-            moment=np.zeros((n, steps), ft),
-            alpha=np.zeros((n, steps), ft),
-            shed=np.zeros((n, steps), np.int32),
-            bound_circulation=np.zeros((n, steps), ft),
-            total_circulation=np.zeros((n, steps), ft),
-            impulse=np.zeros((n, steps, 2), ft),
-        )
-        circ = np.zeros((n, steps, 2), ft)
-        m, nb = self.vpm.bound_vortices + 2, self.vpm.bound_vortices
+        rec = (n, steps) if record_wake else (1, 1)
+        snap = np.zeros((*rec, 3, slots if record_wake else 1), ft)
+        snap_flags = np.zeros((*rec, 1 + n_pairs), np.int32)
+        traj = np.zeros((n, steps + 1, NX), ft)
+        out = np.zeros((n, steps, K.N_OUT), ft)
+        m = self.vpm.bound_vortices + 2
         self._kernel(
             self._params,
             self._kinv,
             state.glider,
             state.gamma_bound,
-            state.vortex_x,
-            state.vortex_z,
-            state.vortex_gamma,
+            state.vortices,
             state.wake_count,
             state.disturbance_active,
             u,
             kin,
-            res.traj,
-            res.force,
-            res.moment,
-            res.alpha,
-            res.shed,
-            circ,
-            res.impulse,
-            snaps.x,
-            snaps.z,
-            snaps.gamma,
-            snaps.count,
-            snaps.disturbance_active,
-            np.zeros((n, m), ft),
-            np.zeros((n, m), ft),
-            np.zeros((n, nb), ft),
-            np.zeros((n, nb), ft),
-            np.zeros((n, slots), ft),
-            np.zeros((n, slots), ft),
+            traj,
+            out,
+            snap,
+            snap_flags,
+            np.zeros((n, 2, m), ft),
+            np.zeros((n, 3, _round_up(self.vpm.bound_vortices, LANES)), ft),
+            np.zeros((n, 2, slots), ft),
             kinematics is not None,
             self.vpm.wing_model == "vpm",
             self.vpm.merge_rule == "weighted",
             record_wake,
         )
-        res.bound_circulation = circ[..., 0]
-        res.total_circulation = circ[..., 1]
-        if record_wake:
-            res.wake = snaps
-        return res
+        return RolloutResult(
+            traj=traj,
+            force=out[..., [K.OUT_FX, K.OUT_FZ]],
+            moment=out[..., K.OUT_MOMENT],
+            alpha=out[..., K.OUT_ALPHA],
+            shed=out[..., K.OUT_SHED].astype(np.int32),
+            bound_circulation=out[..., K.OUT_BOUND_GAMMA],
+            total_circulation=out[..., K.OUT_TOTAL_GAMMA],
+            impulse=out[..., [K.OUT_IMPULSE_X, K.OUT_IMPULSE_Z]],
+            wake=WakeHistory.from_snapshots(snap, snap_flags) if record_wake else None,
+        )
 
     def _check_state(self, state: BatchState) -> None:
         expect = (self.vpm.bound_vortices, free_slots(self.vpm), self.vpm.max_disturbance_pairs)
-        got = (state.gamma_bound.shape[1], state.vortex_x.shape[1], state.disturbance_active.shape[1])
+        got = (
+            state.gamma_bound.shape[1],
+            state.vortices.shape[2],
+            state.disturbance_active.shape[1],
+        )
         if got != expect:
             raise ValueError(f"state was built for (N_b, P, D) = {got}, the model has {expect}")
         for f in fields(state):

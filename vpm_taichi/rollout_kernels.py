@@ -30,34 +30,42 @@ from .glider import wing_kinematics as _wing_kinematics
 TASK_PAD = 512
 #: Gather loops run to a multiple of this many slots: the slots past the live ones hold Γ = 0,
 #: so the extra pairs add exactly zero while the vectorized loop body covers the whole range.
-LANES = 16
+LANES = 32
 INV_2PI = 1.0 / (2.0 * math.pi)
+#: Channels of the per-step output array.
+OUT_FX, OUT_FZ, OUT_MOMENT, OUT_ALPHA, OUT_SHED = range(5)
+OUT_BOUND_GAMMA, OUT_TOTAL_GAMMA, OUT_IMPULSE_X, OUT_IMPULSE_Z = range(5, 9)
+N_OUT = 9
 
 
 @ti.func
-def free_velocity(b, x, z, px: ti.template(), pz: ti.template(), pg: ti.template(), n, rc4):
-    """Velocity at (x, z) of free vortices [0, n), regularized: Γ ẑ×d / (2π √(r_c⁴ + r⁴))."""
+def free_velocity(b, x, z, vort: ti.template(), n, rc4):
+    """Velocity at (x, z) of free vortices [0, n), regularized: Γ ẑ×d / (2π √(r_c⁴ + r⁴)).
+
+    vort: (B, 3, P) rows x, z, Γ."""
     ux = 0.0
     uz = 0.0
     for j in range(n):
-        dx = x - px[b, j]
-        dz = z - pz[b, j]
+        dx = x - vort[b, 0, j]
+        dz = z - vort[b, 1, j]
         r2 = dx * dx + dz * dz
-        f = pg[b, j] / ti.sqrt(rc4 + r2 * r2)
+        f = vort[b, 2, j] / ti.sqrt(rc4 + r2 * r2)
         ux -= f * dz
         uz += f * dx
     return ti.Vector([ux, uz]) * INV_2PI
 
 
 @ti.func
-def bound_velocity(b, x, z, bx: ti.template(), bz: ti.template(), gb: ti.template(), n, floor2):
-    """Velocity at (x, z) of the bound vortices, singular kernel Γ ẑ×d / (2π r²), r² ≥ r_c²."""
+def bound_velocity(b, x, z, bound: ti.template(), floor2):
+    """Velocity at (x, z) of the bound vortices, singular kernel Γ ẑ×d / (2π r²), r² ≥ r_c².
+
+    bound: (B, 3, N_b') rows x, z, Γ, zero-padded past N_b."""
     ux = 0.0
     uz = 0.0
-    for j in range(n):
-        dx = x - bx[b, j]
-        dz = z - bz[b, j]
-        f = gb[b, j] / ti.max(dx * dx + dz * dz, floor2)
+    for j in range(bound.shape[2]):
+        dx = x - bound[b, 0, j]
+        dz = z - bound[b, 1, j]
+        f = bound[b, 2, j] / ti.max(dx * dx + dz * dz, floor2)
         ux -= f * dz
         uz += f * dx
     return ti.Vector([ux, uz]) * INV_2PI
@@ -130,31 +138,18 @@ def _build(fp):
         kinv: ti.types.ndarray(),  # (2, M, M) inverse influence, [attached, separated]
         xg: ti.types.ndarray(),  # (B, 7) glider state, in/out
         gb: ti.types.ndarray(),  # (B, N_b) Γ_B, in/out
-        px: ti.types.ndarray(),  # (B, P) free vortex x [m], in/out
-        pz: ti.types.ndarray(),  # (B, P) free vortex z [m], in/out
-        pg: ti.types.ndarray(),  # (B, P) free vortex Γ [m²/s], in/out
+        vort: ti.types.ndarray(),  # (B, 3, P) free vortices: x, z [m], Γ [m²/s], in/out
         wcount: ti.types.ndarray(),  # (B,) live wake vortices N_w, in/out
         dact: ti.types.ndarray(),  # (B, D) disturbance pair alive flags, in/out
         u: ti.types.ndarray(),  # (B, T) elevator rate commands [rad/s]
         kin: ti.types.ndarray(),  # (B, T, 7) prescribed glider states (prescribed mode only)
         traj: ti.types.ndarray(),  # (B, T+1, 7) out
-        force: ti.types.ndarray(),  # (B, T, 2) wing force [N], world axes, out
-        moment: ti.types.ndarray(),  # (B, T) wing moment about x_w [N m], nose-up, out
-        alpha_out: ti.types.ndarray(),  # (B, T) wing angle of attack [rad], out
-        shed_out: ti.types.ndarray(),  # (B, T) LEV shed flag, out
-        circ: ti.types.ndarray(),  # (B, T, 2) [ΣΓ_B, Σ all Γ], out
-        impulse: ti.types.ndarray(),  # (B, T, 2) Σ Γ_k (z_k, -x_k) per unit span, out
-        snap_px: ti.types.ndarray(),  # (B, T, P) free vortices after each step (record only)
-        snap_pz: ti.types.ndarray(),  # (B, T, P)
-        snap_pg: ti.types.ndarray(),  # (B, T, P)
-        snap_count: ti.types.ndarray(),  # (B, T)
-        snap_dact: ti.types.ndarray(),  # (B, T, D)
-        s_rhs: ti.types.ndarray(),  # (B, M) scratch: right-hand side
-        s_gam: ti.types.ndarray(),  # (B, M) scratch: surface circulations
-        s_bx: ti.types.ndarray(),  # (B, N_b) scratch: bound vortex positions
-        s_bz: ti.types.ndarray(),  # (B, N_b)
-        s_ux: ti.types.ndarray(),  # (B, P) scratch: free vortex velocities
-        s_uz: ti.types.ndarray(),  # (B, P)
+        out: ti.types.ndarray(),  # (B, T, 9) per-step outputs, channels OUT_*, out
+        snap: ti.types.ndarray(),  # (B, T, 3, P) free vortices after each step (record only)
+        snap_flags: ti.types.ndarray(),  # (B, T, 1 + D) wake count, pair flags (record only)
+        s_sys: ti.types.ndarray(),  # (B, 2, M) scratch: right-hand side, surface Γ
+        s_bound: ti.types.ndarray(),  # (B, 3, N_b') scratch: bound vortices x, z, Γ
+        s_vel: ti.types.ndarray(),  # (B, 2, P) scratch: free vortex velocities
         prescribed: ti.template(),
         vpm_wing: ti.template(),
         weighted_merge: ti.template(),
@@ -164,7 +159,7 @@ def _build(fp):
         n_steps = u.shape[1]
         n_pairs = dact.shape[1]
         wake0 = 2 * n_pairs  # first wake slot
-        n_slots = px.shape[1]
+        n_slots = vort.shape[2]
         nb = p.n_bound
         for k in range(n_inst * TASK_PAD):
             if k % TASK_PAD == 0:
@@ -195,37 +190,37 @@ def _build(fp):
                         free_total = 0.0
                         for j in range(n_free):
                             if j >= wake0:
-                                pg[b, j] = pg[b, j] * p.decay_factor
-                            free_total += pg[b, j]
+                                vort[b, 2, j] = vort[b, 2, j] * p.decay_factor
+                            free_total += vort[b, 2, j]
                         for i in range(nb):
                             rb = r_le + ((i + 0.5) * p.panel_length) * e_t
-                            s_bx[b, i] = rb[0]
-                            s_bz[b, i] = rb[1]
+                            s_bound[b, 0, i] = rb[0]
+                            s_bound[b, 1, i] = rb[1]
                         n_gather = lane_padded(n_free, n_slots)
                         # No-through-flow at each collocation point, ṽ = v_free - v_plate.
                         for i in range(nb + 1):
                             r = r_le + (i * p.panel_length) * e_t
-                            v = free_velocity(b, r[0], r[1], px, pz, pg, n_gather, p.rc4)
+                            v = free_velocity(b, r[0], r[1], vort, n_gather, p.rc4)
                             v -= v_ref + w * ti.Vector([-(r - r_ref)[1], (r - r_ref)[0]])
-                            s_rhs[b, i] = -v.dot(n)
-                        s_rhs[b, nb + 1] = -free_total
+                            s_sys[b, 0, i] = -v.dot(n)
+                        s_sys[b, 0, nb + 1] = -free_total
                         for i in range(nb + 2):
                             acc = 0.0
                             for j in range(nb + 2):
-                                acc += kinv[shed, i, j] * s_rhs[b, j]
-                            s_gam[b, i] = acc
-                        g_lev = s_gam[b, nb]
+                                acc += kinv[shed, i, j] * s_sys[b, 0, j]
+                            s_sys[b, 1, i] = acc
+                        g_lev = s_sys[b, 1, nb]
                         # Shed vortices join the wake now: they are part of the flow at time t.
                         if shed != 0:
                             r = r_le + p.lev_s * e_t
-                            px[b, n_free] = r[0]
-                            pz[b, n_free] = r[1]
-                            pg[b, n_free] = g_lev
+                            vort[b, 0, n_free] = r[0]
+                            vort[b, 1, n_free] = r[1]
+                            vort[b, 2, n_free] = g_lev
                             n_free += 1
                         r = r_le + p.tev_s * e_t
-                        px[b, n_free] = r[0]
-                        pz[b, n_free] = r[1]
-                        pg[b, n_free] = s_gam[b, nb + 1]
+                        vort[b, 0, n_free] = r[0]
+                        vort[b, 1, n_free] = r[1]
+                        vort[b, 2, n_free] = s_sys[b, 1, nb + 1]
                         n_free += 1
                         nw = n_free - wake0
                         n_gather = lane_padded(n_free, n_slots)
@@ -234,10 +229,10 @@ def _build(fp):
                         imp = ti.Vector([0.0, 0.0])
                         bound_total = 0.0
                         for i in range(nb):
-                            rb = ti.Vector([s_bx[b, i], s_bz[b, i]])
-                            v = free_velocity(b, rb[0], rb[1], px, pz, pg, n_gather, p.rc4)
+                            rb = ti.Vector([s_bound[b, 0, i], s_bound[b, 1, i]])
+                            v = free_velocity(b, rb[0], rb[1], vort, n_gather, p.rc4)
                             v -= v_ref + w * ti.Vector([-(rb - r_ref)[1], (rb - r_ref)[0]])
-                            g_new = s_gam[b, i]
+                            g_new = s_sys[b, 1, i]
                             cum += g_new - gb[b, i]
                             dp = p.air_density * (
                                 g_new / p.panel_length * v.dot(e_t) + (cum + g_lev) / p.dt
@@ -246,24 +241,25 @@ def _build(fp):
                             f_w += f * n
                             m_w -= f * ((i + 0.5) * p.panel_length - p.ref_s)  # nose-up positive
                             gb[b, i] = g_new
+                            s_bound[b, 2, i] = g_new
                             bound_total += g_new
                             imp += g_new * ti.Vector([rb[1], -rb[0]])
                         total = bound_total
                         for j in range(n_free):
-                            total += pg[b, j]
-                            imp += pg[b, j] * ti.Vector([pz[b, j], -px[b, j]])
-                        circ[b, t, 0] = bound_total
-                        circ[b, t, 1] = total
-                        impulse[b, t, 0] = imp[0]
-                        impulse[b, t, 1] = imp[1]
+                            total += vort[b, 2, j]
+                            imp += vort[b, 2, j] * ti.Vector([vort[b, 1, j], -vort[b, 0, j]])
+                        out[b, t, OUT_BOUND_GAMMA] = bound_total
+                        out[b, t, OUT_TOTAL_GAMMA] = total
+                        out[b, t, OUT_IMPULSE_X] = imp[0]
+                        out[b, t, OUT_IMPULSE_Z] = imp[1]
                         # Velocities of every free vortex from free and bound vortices at time t.
                         for i in range(n_free):
-                            x = px[b, i]
-                            z = pz[b, i]
-                            v = free_velocity(b, x, z, px, pz, pg, n_gather, p.rc4)
-                            v += bound_velocity(b, x, z, s_bx, s_bz, gb, nb, p.bound_floor2)
-                            s_ux[b, i] = v[0]
-                            s_uz[b, i] = v[1]
+                            x = vort[b, 0, i]
+                            z = vort[b, 1, i]
+                            v = free_velocity(b, x, z, vort, n_gather, p.rc4)
+                            v += bound_velocity(b, x, z, s_bound, p.bound_floor2)
+                            s_vel[b, 0, i] = v[0]
+                            s_vel[b, 1, i] = v[1]
                         # A pair dies when it, or its midpoint's path, crosses the offset chord.
                         q1 = r_le - p.cut_offset * n
                         q2 = q1 + p.chord * e_t
@@ -271,59 +267,58 @@ def _build(fp):
                             if dact[b, q] != 0:
                                 i0 = 2 * q
                                 i1 = 2 * q + 1
-                                a_old = ti.Vector([px[b, i0], pz[b, i0]])
-                                b_old = ti.Vector([px[b, i1], pz[b, i1]])
-                                a_new = a_old + p.dt * ti.Vector([s_ux[b, i0], s_uz[b, i0]])
-                                b_new = b_old + p.dt * ti.Vector([s_ux[b, i1], s_uz[b, i1]])
+                                a_old = ti.Vector([vort[b, 0, i0], vort[b, 1, i0]])
+                                b_old = ti.Vector([vort[b, 0, i1], vort[b, 1, i1]])
+                                a_new = a_old + p.dt * ti.Vector([s_vel[b, 0, i0], s_vel[b, 1, i0]])
+                                b_new = b_old + p.dt * ti.Vector([s_vel[b, 0, i1], s_vel[b, 1, i1]])
                                 mid_old = 0.5 * (a_old + b_old)
                                 mid_new = 0.5 * (a_new + b_new)
                                 if segments_cross(a_new, b_new, q1, q2) or segments_cross(
                                     mid_old, mid_new, q1, q2
                                 ):
                                     dact[b, q] = 0
-                                    pg[b, i0] = 0.0
-                                    pg[b, i1] = 0.0
+                                    vort[b, 2, i0] = 0.0
+                                    vort[b, 2, i1] = 0.0
                         for i in range(n_free):
-                            px[b, i] = px[b, i] + s_ux[b, i] * p.dt
-                            pz[b, i] = pz[b, i] + s_uz[b, i] * p.dt
+                            vort[b, 0, i] = vort[b, 0, i] + s_vel[b, 0, i] * p.dt
+                            vort[b, 1, i] = vort[b, 1, i] + s_vel[b, 1, i] * p.dt
                         # Merge the two oldest wake vortices while over N_w,max (the oldest
                         # slot accumulates); the vacated last slot gets Γ = 0.
                         while nw > p.max_wake:
                             j0 = wake0
-                            g0 = pg[b, j0]
-                            g1 = pg[b, j0 + 1]
+                            g0 = vort[b, 2, j0]
+                            g1 = vort[b, 2, j0 + 1]
                             a0 = 0.5
                             if ti.static(weighted_merge):
                                 wsum = ti.abs(g0) + ti.abs(g1)
                                 if wsum > 0:
                                     a0 = ti.abs(g0) / wsum
-                            px[b, j0] = a0 * px[b, j0] + (1.0 - a0) * px[b, j0 + 1]
-                            pz[b, j0] = a0 * pz[b, j0] + (1.0 - a0) * pz[b, j0 + 1]
-                            pg[b, j0] = g0 + g1
+                            vort[b, 0, j0] = a0 * vort[b, 0, j0] + (1.0 - a0) * vort[b, 0, j0 + 1]
+                            vort[b, 1, j0] = a0 * vort[b, 1, j0] + (1.0 - a0) * vort[b, 1, j0 + 1]
+                            vort[b, 2, j0] = g0 + g1
                             last = wake0 + nw - 1
                             for j in range(j0 + 1, last):
-                                px[b, j] = px[b, j + 1]
-                                pz[b, j] = pz[b, j + 1]
-                                pg[b, j] = pg[b, j + 1]
-                            pg[b, last] = 0.0
+                                vort[b, 0, j] = vort[b, 0, j + 1]
+                                vort[b, 1, j] = vort[b, 1, j + 1]
+                                vort[b, 2, j] = vort[b, 2, j + 1]
+                            vort[b, 2, last] = 0.0
                             nw -= 1
                     else:
                         f_w = flat_plate_force(g[THETA], v_ref, p.wing_area, p.air_density)
-                    force[b, t, 0] = f_w[0]
-                    force[b, t, 1] = f_w[1]
-                    moment[b, t] = m_w
-                    alpha_out[b, t] = alpha
-                    shed_out[b, t] = shed
+                    out[b, t, OUT_FX] = f_w[0]
+                    out[b, t, OUT_FZ] = f_w[1]
+                    out[b, t, OUT_MOMENT] = m_w
+                    out[b, t, OUT_ALPHA] = alpha
+                    out[b, t, OUT_SHED] = shed
                     if ti.static(not prescribed):
                         g = glider_step(g, u[b, t], f_w, m_w, p, p.dt)
                     if ti.static(record):
-                        snap_count[b, t] = nw
-                        for j in range(px.shape[1]):
-                            snap_px[b, t, j] = px[b, j]
-                            snap_pz[b, t, j] = pz[b, j]
-                            snap_pg[b, t, j] = pg[b, j]
+                        snap_flags[b, t, 0] = nw
                         for q in range(n_pairs):
-                            snap_dact[b, t, q] = dact[b, q]
+                            snap_flags[b, t, 1 + q] = dact[b, q]
+                        for c in ti.static(range(3)):
+                            for j in range(n_slots):
+                                snap[b, t, c, j] = vort[b, c, j]
                 for i in ti.static(range(NX)):
                     traj[b, n_steps, i] = g[i]
                     xg[b, i] = g[i]
