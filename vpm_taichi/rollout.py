@@ -12,6 +12,7 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
+from . import rollout_kernels as K
 from .glider import NX, GliderParams
 from .model import (
     PlateLayout,
@@ -20,7 +21,6 @@ from .model import (
     pair_positions,
     pair_strength_from_speed,
 )
-from . import rollout_kernels as K
 from .rollout_kernels import LANES, rollout_kernel_for
 from .runtime import runtime_dtype, runtime_fp
 
@@ -38,11 +38,12 @@ def free_slots(vpm: VPMParams) -> int:
 class BatchState:
     """Full model state of B instances (paper: x = [x_g, r_w, Γ_B, Γ_W], plus counts and flags).
 
-    Shapes: glider (B, 7); gamma_bound (B, N_b); vortices (B, 3, P), rows x, z [m] and
-    Γ [m²/s] (views `vortex_x`, `vortex_z`, `vortex_gamma`) over P ≥ 2D + C free-vortex slots: [0, 2D) the disturbance pairs (pair q at 2q (+Γ) and 2q+1
-    (-Γ), Γ = 0 once removed), [2D, 2D + wake_count) the wake, oldest first, Γ = 0 beyond;
-    wake_count (B,); disturbance_active (B, D). The `wake_*` and `disturbance_*` properties
-    are views into the slot ranges.
+    glider (B, 7); gamma_bound (B, N_b); vortices (B, 3, P), rows x, z [m] and Γ [m²/s]
+    (views `vortex_x`, `vortex_z`, `vortex_gamma`), over P ≥ 2D + C free-vortex slots:
+    [0, 2D) the disturbance pairs (pair q at 2q (+Γ) and 2q+1 (-Γ), Γ = 0 once removed),
+    [2D, 2D + wake_count) the wake, oldest first, and Γ = 0 beyond; wake_count (B,);
+    disturbance_active (B, D). The `wake_*` and `disturbance_*` properties are views into
+    the slot ranges.
     """
 
     glider: np.ndarray

@@ -1,18 +1,18 @@
 """Taichi kernel of the batched glider + VPM rollout: one launch advances B instances T steps.
 
 Dimensions: B instances, T steps, N_b bound vortices, D disturbance pairs, C = N_w,max + 2
-wake slots, P = 2D + C free-vortex slots, M = N_b + 2 surface unknowns. Free vortices are
-stored structure-of-arrays, (B, P) each for x, z and Γ: slots [0, 2D) hold the disturbance
-pairs (pair q at 2q, 2q+1; Γ = 0 once removed), slots [2D, 2D + N_w) the wake, oldest first,
-and every slot past the live ones holds Γ = 0. The pair loops are then branch-free gathers over
-contiguous memory, which LLVM vectorizes. Floats follow the runtime's default_fp (f32 to
-plan, f64 to validate). Each instance runs serially on one thread; the outer loop is padded
-so that every Taichi task holds exactly one instance (DESIGN.md).
+wake slots, P ≥ 2D + C free-vortex slots (a multiple of LANES), M = N_b + 2 surface unknowns.
+Free vortices are stored structure-of-arrays, (B, 3, P) rows x, z and Γ: slots [0, 2D) hold
+the disturbance pairs (pair q at 2q, 2q+1; Γ = 0 once removed), slots [2D, 2D + N_w) the
+wake, oldest first, and every slot past the live ones holds Γ = 0. The pair loops are then
+branch-free gathers over contiguous memory, which LLVM vectorizes. Floats follow the
+runtime's default_fp (f32 to plan, f64 to validate). Each instance runs serially on one
+thread; the outer loop is padded so that every Taichi task holds exactly one instance.
 
 One step, in order (the state after it satisfies Kelvin exactly):
 decay wake → no-through-flow + Kelvin solve → shed LEV/TEV into the wake → unsteady-Bernoulli
-loads → glider step → velocities of all free vortices (free + bound) → remove disturbance
-pairs that cross the chord → convect (Euler) → merge the two oldest wake vortices.
+loads → velocities of all free vortices (free + bound) → remove disturbance pairs that cross
+the chord → convect (Euler) → merge the two oldest wake vortices → glider step.
 """
 
 # No `from __future__ import annotations`: Taichi reads the annotations at decoration time.
