@@ -1,0 +1,89 @@
+"""The Taichi kernel against the plain NumPy reference of the same model (float64)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from vpm_taichi import reference
+from vpm_taichi.glider import GliderParams
+from vpm_taichi.model import VPMParams
+from vpm_taichi.rollout import Simulator
+
+
+def _flight(batch: int, steps: int, seed: int, pull: float = -4.0):
+    """Launches around 7 m/s with a noisy pull-up: LEV shedding once α passes α_crit."""
+    rng = np.random.default_rng(seed)
+    x0 = np.tile([0.0, 0.0, 0.0, 0.0, 7.0, 0.0, 0.0], (batch, 1))
+    x0[:, 4] += rng.uniform(-0.5, 0.5, batch)
+    u = np.full((batch, steps), pull) + rng.normal(0.0, 1.0, (batch, steps))
+    return x0, u
+
+
+def _pair(sim, state, center):
+    sim.inject_disturbance(state, center, math.pi / 2, 0.28, 7.5)
+
+
+@pytest.mark.parametrize("merge_rule", ["weighted", "mean"])
+def test_kernel_matches_numpy_reference_over_100_steps(merge_rule):
+    """6 flights of 100 steps with LEV shedding, decay, merging and a disturbance pair agree
+    to 1e-10. Δt = 0.005 s: at 0.01 s clusters of LEVs amplify last-bit differences (summation
+    order) beyond it, as a pair cut by the wing does (see the next test)."""
+    sim = Simulator(GliderParams(), VPMParams(max_wake=20, merge_rule=merge_rule), 0.005)
+    x0, u = _flight(6, 100, seed=4)
+    a, b = sim.initial_state(x0), sim.initial_state(x0)
+    _pair(sim, a, (0.6, -0.3))
+    _pair(sim, b, (0.6, -0.3))
+    got = sim.rollout(a, u)
+    want = reference.rollout(sim, b, u)
+    assert want.shed.any() and not want.shed.all()
+    assert b.wake_count.min() == 20  # merging happened in every instance
+    assert b.disturbance_active[:, 0].all() and (want.traj[:, -1, 0] > 0.6).all()  # flew by it
+    for name in ("traj", "force", "moment", "alpha", "bound_circulation", "impulse"):
+        np.testing.assert_allclose(
+            getattr(got, name), getattr(want, name), rtol=0, atol=1e-10, err_msg=name
+        )
+    np.testing.assert_array_equal(got.shed, want.shed)
+    np.testing.assert_array_equal(a.wake_count, b.wake_count)
+    np.testing.assert_array_equal(a.disturbance_active, b.disturbance_active)
+    live = np.arange(a.vortices.shape[2])[None, :] < (4 + a.wake_count)[:, None]
+    for row in range(3):
+        np.testing.assert_allclose(a.vortices[:, row][live], b.vortices[:, row][live], atol=1e-10)
+    np.testing.assert_allclose(a.gamma_bound, b.gamma_bound, rtol=0, atol=1e-10)
+
+
+def test_at_planner_step_kernel_differs_from_reference_only_by_roundoff_sensitivity():
+    """At Δt = 0.01 s, with a pair cut by the wing, the reference perturbed by 1e-15 m/s in ẋ₀
+    drifts from itself in 100 steps; the kernel stays within that envelope (10×)."""
+    sim = Simulator(GliderParams(), VPMParams(max_wake=30), 0.01)
+    x0, u = _flight(6, 100, seed=4)
+    states = [sim.initial_state(x) for x in (x0, x0 + [0, 0, 0, 0, 1e-15, 0, 0], x0)]
+    for s in states:
+        _pair(sim, s, (0.2, -0.3))
+    base = reference.rollout(sim, states[0], u)
+    nudged = reference.rollout(sim, states[1], u)
+    kernel = sim.rollout(states[2], u)
+    assert (states[0].disturbance_active[:, 0] == 0).any()  # the cut happened
+    np.testing.assert_array_equal(states[0].disturbance_active, states[2].disturbance_active)
+    envelope = np.abs(base.traj - nudged.traj).max()
+    assert 1e-13 < envelope < 1e-6
+    assert np.abs(kernel.traj - base.traj).max() < 10 * envelope
+
+
+def test_kernel_matches_reference_for_prescribed_motion_and_flat_plate():
+    sim = Simulator(GliderParams(), VPMParams(max_wake=40), 0.005)
+    t = np.arange(60) * 0.005
+    kin = np.zeros((60, 7))
+    kin[:, 0], kin[:, 4] = 6.0 * t, 6.0
+    kin[:, 2], kin[:, 6] = 3.0 * t, 3.0  # pitch ramp through α_crit
+    got = sim.rollout(sim.initial_state(kin[0]), kinematics=kin)
+    want = reference.rollout(sim, sim.initial_state(kin[0]), kinematics=kin)
+    assert want.shed.any()
+    # The LEV cluster of a pitch ramp is stiff too: loads to 1e-9 N (relative ~1e-9).
+    np.testing.assert_allclose(got.force, want.force, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(got.moment, want.moment, rtol=0, atol=1e-9)
+    flat = sim.with_settings(wing_model="flat_plate")
+    x0, u = _flight(3, 40, seed=5)
+    got = flat.rollout(flat.initial_state(x0), u)
+    want = reference.rollout(flat, flat.initial_state(x0), u)
+    np.testing.assert_allclose(got.traj, want.traj, rtol=0, atol=1e-12)
