@@ -41,6 +41,16 @@ def bound_velocity(points: np.ndarray, bound: np.ndarray, gamma: np.ndarray, flo
     return (f[..., None] * rot90(d)).sum(2) * INV_2PI
 
 
+def on_plate(r_le: np.ndarray, e_t: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Points (B, N, 2) at distances s (N,) from the leading edge along e_t."""
+    return r_le[:, None, :] + s[None, :, None] * e_t[:, None, :]
+
+
+def plate_velocity(r, r_ref, v_ref, omega) -> np.ndarray:
+    """Rigid plate velocity v_ref + ω ẑ×(r − r_ref) at points r (B, N, 2)."""
+    return v_ref[:, None, :] + omega[:, None, None] * rot90(r - r_ref[:, None, :])
+
+
 def flat_plate_force(angle: np.ndarray, vel: np.ndarray, area: float, rho: float) -> np.ndarray:
     alpha = angle - np.arctan2(vel[:, 1], vel[:, 0])
     normal = np.stack([-np.sin(angle), np.cos(angle)], -1)
@@ -139,19 +149,13 @@ def rollout(
         alpha = a - 2 * np.pi * np.floor((a + np.pi) / (2 * np.pi))
         f_w, m_w, shed = np.zeros((n, 2)), np.zeros(n), np.zeros(n, bool)
 
-        def on_plate(s: np.ndarray) -> np.ndarray:
-            return r_le[:, None, :] + s[None, :, None] * e_t[:, None, :]
-
-        def plate_velocity(r: np.ndarray) -> np.ndarray:
-            return v_ref[:, None, :] + w[:, None, None] * rot90(r - r_ref[:, None, :])
-
         if vpm.wing_model == "vpm":
             shed = np.abs(alpha) > vpm.alpha_crit
             vort[:, 2, w0:] *= decay
             free_total = vort[:, 2].sum(1)
             # No-through-flow at the collocation points plus Kelvin, Γ_S = 𝒦⁻¹ b.
-            rc = on_plate(lay.collocation)
-            v = free_velocity(rc, vort, rc4) - plate_velocity(rc)
+            rc = on_plate(r_le, e_t, lay.collocation)
+            v = free_velocity(rc, vort, rc4) - plate_velocity(rc, r_ref, v_ref, w)
             rhs = np.concatenate([-(v * normal[:, None]).sum(-1), -free_total[:, None]], 1)
             gam_s = np.einsum("bij,bj->bi", kinv[np.where(shed, SEPARATED, 0)], rhs)
             g_lev = gam_s[:, nb]
@@ -164,8 +168,9 @@ def rollout(
                 vort[sel, 2, w0 + nw[sel]] = g_shed[sel]
                 nw[sel] += 1
             # Unsteady Bernoulli loads at the bound vortices.
-            rb = on_plate(lay.bound)
-            vt = ((free_velocity(rb, vort, rc4) - plate_velocity(rb)) * e_t[:, None]).sum(-1)
+            rb = on_plate(r_le, e_t, lay.bound)
+            v = free_velocity(rb, vort, rc4) - plate_velocity(rb, r_ref, v_ref, w)
+            vt = (v * e_t[:, None]).sum(-1)
             g_new = gam_s[:, :nb]
             cum = np.cumsum(g_new - gb, axis=1)
             dp = gp.air_density * (g_new / lay.panel_length * vt + (cum + g_lev[:, None]) / dt)
