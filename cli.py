@@ -194,5 +194,97 @@ def simulate(
             fail(f"--json {json_path}: cannot write ({err.strerror or err})", 1)
 
 
+@app.command()
+def bench(
+    mission: Annotated[str, typer.Option("--mission", "-m", help="Mission YAML.")] = "perch.yaml",
+    arch: Annotated[ArchChoice, typer.Option(help="Taichi backend.")] = ArchChoice.cpu,
+    threads: Annotated[
+        int | None, typer.Option(min=1, help="CPU threads (default: all cores).")
+    ] = None,
+    steps: Annotated[int, typer.Option(min=1, max=10000, help="Steps per rollout.")] = 80,
+    repeats: Annotated[int, typer.Option(min=1, max=100, help="Timed runs per row.")] = 7,
+    batches: Annotated[
+        str, typer.Option(help="Comma-separated batch sizes (default: the paper's table).")
+    ] = "1,128,256,512,1024",
+    json_path: Annotated[Path | None, typer.Option("--json", help="Write the results.")] = None,
+) -> None:
+    """Time batched f32 rollouts against the paper's table and the NumPy reference."""
+    from dataclasses import asdict
+
+    try:
+        sizes = [int(b) for b in batches.split(",")]
+    except ValueError:
+        fail(f"--batches: expected comma-separated integers, got {batches!r}")
+    if not sizes or min(sizes) < 1 or max(sizes) > 65536:
+        fail(f"--batches: sizes must be in [1, 65536], got {batches!r}")
+    m = _load(mission, {"model.max_wake_particles": 60, "simulation.precision": "f32"})
+    from vpm_taichi import runtime
+
+    runtime.init(arch.value, "f32", threads, offline_cache=False)  # measure a real JIT compile
+    from vpm_taichi import bench as B
+    from vpm_taichi import scenarios
+
+    sim = scenarios.simulator_for(m)
+    x0 = np.asarray(m.simulation.initial_state, float)
+    base = scenarios.elevator_rates(m.simulation.elevator_rate_schedule, steps, sim.dt)
+    t0 = time.perf_counter()
+    sim.rollout(sim.initial_state(x0), base[:1])
+    first_call = time.perf_counter() - t0
+    vpm = sim.vpm
+    settings = {
+        "steps": steps,
+        "dt": sim.dt,
+        "bound_vortices": vpm.bound_vortices,
+        "max_wake": vpm.max_wake,
+        "alpha_crit_deg": round(math.degrees(vpm.alpha_crit), 6),
+        "core_radius_chords": vpm.core_radius_chords,
+        "decay_rate": vpm.decay_rate,
+        "merge_rule": vpm.merge_rule,
+        "disturbance_pairs": vpm.max_disturbance_pairs,
+    }
+    result = B.BenchResult(
+        machine=B.machine_description(),
+        arch=arch.value,
+        threads=threads,
+        precision="f32",
+        settings=settings,
+        first_call_s=first_call,
+    )
+    typer.echo(f"machine: {result.machine}; taichi arch {arch.value}, threads {threads or 'all'}")
+    typer.echo("model: " + ", ".join(f"{k}={v}" for k, v in settings.items()))
+    typer.echo(f"first call (JIT compile, no offline cache): {first_call:.2f} s")
+    typer.echo(
+        f"{'B':>5} {'ms (median)':>12} {'ms (min)':>9} {'paper ms':>9} {'steps/s':>10}"
+        f" {'pairs/s':>9} {'numpy ms':>9} {'speed-up':>8}"
+    )
+
+    def show(r: B.BenchRow) -> None:
+        paper = f"{r.paper_ms:.1f}" if r.paper_ms is not None else "-"
+        npy = f"{r.numpy_ms:.0f}" if r.numpy_ms is not None else "-"
+        sp = f"{r.speedup:.0f}x" if r.speedup is not None else "-"
+        typer.echo(
+            f"{r.batch:>5} {r.ms_median:>12.2f} {r.ms_min:>9.2f} {paper:>9} "
+            f"{r.model_steps_per_s:>10.3g} {r.pairs_per_s:>9.3g} {npy:>9} {sp:>8}"
+        )
+
+    result.rows = B.run(sim, x0, base, sizes, repeats, progress=show)
+    result.pair_ceiling_per_s = B.pair_ceiling()
+    floor = {r.batch: r.pairs_per_s * r.ms_median / result.pair_ceiling_per_s for r in result.rows}
+    typer.echo(
+        f"pair-loop ceiling (bare regularized gather, B=256, 64 sources): "
+        f"{result.pair_ceiling_per_s:.3g} pairs/s; at that rate the live pairs alone take "
+        + ", ".join(f"B={b}: {ms:.1f} ms" for b, ms in floor.items())
+    )
+    if json_path is not None:
+        payload = asdict(result)
+        for row, r in zip(payload["rows"], result.rows, strict=True):
+            row["speedup"] = r.speedup
+        try:
+            json_path.parent.mkdir(parents=True, exist_ok=True)
+            json_path.write_text(json.dumps(payload, indent=2))
+        except OSError as err:
+            fail(f"--json {json_path}: cannot write ({err.strerror or err})", 1)
+
+
 if __name__ == "__main__":
     app()

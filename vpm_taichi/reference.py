@@ -100,18 +100,20 @@ def rollout(
     elevator_rate: np.ndarray | None = None,
     kinematics: np.ndarray | None = None,
 ) -> RolloutResult:
-    """Advance `state` in place, like `Simulator.rollout` (float64; no wake recording)."""
+    """Advance `state` in place, like `Simulator.rollout`, in the state's float type (no wake
+    recording)."""
     gp, vpm, lay, dt = sim.glider, sim.vpm, sim.layout, sim.dt
     n = state.batch
     steps = kinematics.shape[-2] if kinematics is not None else np.shape(elevator_rate)[-1]
     u = np.broadcast_to(0.0 if elevator_rate is None else elevator_rate, (n, steps))
-    kinv = inverse_influence(lay)
+    ft = state.glider.dtype
+    kinv = inverse_influence(lay).astype(ft)
     nb, n_pairs = vpm.bound_vortices, state.disturbance_active.shape[1]
     w0 = 2 * n_pairs
     slot = np.arange(state.vortices.shape[2])
     rows = np.arange(n)
     rc4, floor2 = lay.core_radius**4, lay.core_radius**2
-    decay = np.exp(-vpm.decay_rate * dt)
+    decay = ft.type(np.exp(-vpm.decay_rate * dt))
     xg, gb, vort, nw, dact = (
         state.glider,
         state.gamma_bound,
@@ -120,7 +122,7 @@ def rollout(
         state.disturbance_active,
     )
     res = {
-        k: np.zeros(shape)
+        k: np.zeros(shape, ft)
         for k, shape in {
             "traj": (n, steps + 1, NX),
             "force": (n, steps, 2),

@@ -22,7 +22,7 @@ from .model import (
     pair_strength_from_speed,
 )
 from .rollout_kernels import LANES, rollout_kernel_for
-from .runtime import runtime_dtype, runtime_fp
+from .runtime import runtime_dtype, runtime_fp, runtime_is_cpu
 
 
 def _round_up(n: int, k: int) -> int:
@@ -201,6 +201,7 @@ class Simulator:
         self._kinv = inverse_influence(self.layout).astype(self.dtype)
         rc = self.layout.core_radius
         params_type, self._kernel = rollout_kernel_for(runtime_fp())
+        self._task_pad = K.CPU_TASK_PAD if runtime_is_cpu() else 1
         self._params = params_type(
             dt=dt,
             **{f.name: getattr(glider, f.name) for f in fields(GliderParams)},
@@ -299,6 +300,7 @@ class Simulator:
             self.vpm.wing_model == "vpm",
             self.vpm.merge_rule == "weighted",
             record_wake,
+            self._task_pad,
         )
         return RolloutResult(
             traj=traj,

@@ -25,9 +25,10 @@ import taichi as ti
 from .glider import NX, THETA, THETADOT, cross2, flat_plate_force, glider_step, plate_normal
 from .glider import wing_kinematics as _wing_kinematics
 
-#: Taichi cuts a parallel loop into tasks of at least 512 iterations, so `for b in range(B)`
-#: with B ≤ 512 would run on one thread: pad the loop so each task holds one instance.
-TASK_PAD = 512
+#: On the CPU Taichi cuts a parallel loop into tasks of at least 512 iterations, so
+#: `for b in range(B)` with B ≤ 512 would run on one thread: pad the loop so each task holds
+#: one instance. GPUs take the plain loop (pad 1).
+CPU_TASK_PAD = 512
 #: Gather loops run to a multiple of this many slots: the slots past the live ones hold Γ = 0,
 #: so the extra pairs add exactly zero while the vectorized loop body covers the whole range.
 LANES = 32
@@ -154,6 +155,7 @@ def _build(fp):
         vpm_wing: ti.template(),
         weighted_merge: ti.template(),
         record: ti.template(),
+        task_pad: ti.template(),
     ):
         n_inst = xg.shape[0]
         n_steps = u.shape[1]
@@ -161,9 +163,9 @@ def _build(fp):
         wake0 = 2 * n_pairs  # first wake slot
         n_slots = vort.shape[2]
         nb = p.n_bound
-        for k in range(n_inst * TASK_PAD):
-            if k % TASK_PAD == 0:
-                b = k // TASK_PAD
+        for k in range(n_inst * task_pad):
+            if k % task_pad == 0:
+                b = k // task_pad
                 g = ti.Vector.zero(fp, NX)
                 for i in ti.static(range(NX)):
                     g[i] = xg[b, i]

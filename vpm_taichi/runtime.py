@@ -16,11 +16,16 @@ Arch = Literal["cpu", "cuda", "vulkan", "auto"]
 _ARCHS = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan, "auto": ti.gpu}
 
 
-def init(arch: Arch = "cpu", precision: Precision = "f32", threads: int | None = None) -> None:
-    """Start Taichi with default_fp = precision and the offline kernel cache on."""
+def init(
+    arch: Arch = "cpu",
+    precision: Precision = "f32",
+    threads: int | None = None,
+    offline_cache: bool = True,
+) -> None:
+    """Start Taichi with default_fp = precision; the offline kernel cache on unless told."""
     kwargs: dict = {
         "default_fp": ti.f64 if precision == "f64" else ti.f32,
-        "offline_cache": True,
+        "offline_cache": offline_cache,
         "log_level": ti.WARN,
     }
     if threads is not None:
@@ -37,3 +42,8 @@ def runtime_dtype() -> np.dtype:
 def runtime_fp():
     """The running Taichi default_fp (ti.f32 or ti.f64)."""
     return ti.lang.impl.get_runtime().default_fp
+
+
+def runtime_is_cpu() -> bool:
+    """True when Taichi runs on the CPU backend."""
+    return ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)

@@ -1,0 +1,30 @@
+"""A minimal kernel for `vpm bench`'s ceiling row: the regularized pair gather alone.
+
+It has the loop shape of the rollout kernel's pair loops (one instance per padded task, a
+contiguous gather of N sources per target) and nothing else, so its pair rate bounds what the
+rollout can reach on this machine with this Taichi code generator.
+"""
+
+import taichi as ti
+
+from .rollout_kernels import free_velocity
+
+
+@ti.kernel
+def pair_gather(
+    vort: ti.types.ndarray(),  # (B, 3, N) sources x, z, Γ
+    vel: ti.types.ndarray(),  # (B, 2, N) out
+    steps: ti.i32,
+    rc4: float,
+    task_pad: ti.template(),
+):
+    n_inst = vort.shape[0]
+    n = vort.shape[2]
+    for k in range(n_inst * task_pad):
+        if k % task_pad == 0:
+            b = k // task_pad
+            for _ in range(steps):
+                for i in range(n):
+                    v = free_velocity(b, vort[b, 0, i], vort[b, 1, i], vort, n, rc4)
+                    vel[b, 0, i] = v[0]
+                    vel[b, 1, i] = v[1]
