@@ -25,6 +25,18 @@ from .rollout_kernels import LANES, rollout_kernel_for
 from .runtime import runtime_dtype, runtime_fp, runtime_is_cpu
 
 
+@dataclass(frozen=True)
+class FeedbackLaw:
+    """A time-varying linear feedback u_k = ū_k - H_k (x_k - x̄_k) applied inside rollouts.
+
+    x_ref (≥T, 7) x̄_k, gains (≥T, 7) H_k, u_ref (≥T,) ū_k [rad/s]; row k acts at step k.
+    """
+
+    x_ref: np.ndarray
+    gains: np.ndarray
+    u_ref: np.ndarray
+
+
 def _round_up(n: int, k: int) -> int:
     return -(-n // k) * k
 
@@ -246,12 +258,14 @@ class Simulator:
         *,
         steps: int | None = None,
         kinematics: np.ndarray | None = None,
+        feedback: FeedbackLaw | None = None,
         record_wake: bool = False,
     ) -> RolloutResult:
         """Advance `state` in place by T steps.
 
-        elevator_rate: (B, T) or (T,) commands u = φ̇ [rad/s]; or `kinematics`: (B, T, 7) or
-        (T, 7) prescribed glider states (the plate follows them, no dynamics).
+        elevator_rate: (B, T) or (T,) commands u = φ̇ [rad/s]; with `feedback`, they are added
+        to the feedback law's command. Or `kinematics`: (B, T, 7) or (T, 7) prescribed glider
+        states (the plate follows them, no dynamics).
         """
         n = state.batch
         if kinematics is not None:
@@ -269,6 +283,14 @@ class Simulator:
             )
             steps = u.shape[1]
             kin = np.zeros((1, 1, NX), self.dtype)
+        if feedback is not None:
+            if len(feedback.gains) < steps:
+                raise ValueError(f"feedback law covers {len(feedback.gains)} < {steps} steps")
+            policy = np.concatenate(
+                [feedback.x_ref[:steps], feedback.gains[:steps], feedback.u_ref[:steps, None]], 1
+            ).astype(self.dtype)
+        else:
+            policy = np.zeros((1, 2 * NX + 1), self.dtype)
         self._check_state(state)
         ft = self.dtype
         slots = state.vortices.shape[2]
@@ -288,6 +310,7 @@ class Simulator:
             state.wake_count,
             state.disturbance_active,
             u,
+            policy,
             kin,
             traj,
             out,
@@ -300,6 +323,7 @@ class Simulator:
             self.vpm.wing_model == "vpm",
             self.vpm.merge_rule == "weighted",
             record_wake,
+            feedback is not None,
             self._task_pad,
         )
         return RolloutResult(

@@ -142,7 +142,8 @@ def _build(fp):
         vort: ti.types.ndarray(),  # (B, 3, P) free vortices: x, z [m], Γ [m²/s], in/out
         wcount: ti.types.ndarray(),  # (B,) live wake vortices N_w, in/out
         dact: ti.types.ndarray(),  # (B, D) disturbance pair alive flags, in/out
-        u: ti.types.ndarray(),  # (B, T) elevator rate commands [rad/s]
+        u: ti.types.ndarray(),  # (B, T) elevator rate commands [rad/s] (added to the policy's)
+        policy: ti.types.ndarray(),  # (T, 15) [x̄_k (7), H_k (7), ū_k] (feedback mode only)
         kin: ti.types.ndarray(),  # (B, T, 7) prescribed glider states (prescribed mode only)
         traj: ti.types.ndarray(),  # (B, T+1, 7) out
         out: ti.types.ndarray(),  # (B, T, 9) per-step outputs, channels OUT_*, out
@@ -155,6 +156,7 @@ def _build(fp):
         vpm_wing: ti.template(),
         weighted_merge: ti.template(),
         record: ti.template(),
+        feedback: ti.template(),
         task_pad: ti.template(),
     ):
         n_inst = xg.shape[0]
@@ -313,7 +315,12 @@ def _build(fp):
                     out[b, t, OUT_ALPHA] = alpha
                     out[b, t, OUT_SHED] = shed
                     if ti.static(not prescribed):
-                        g = glider_step(g, u[b, t], f_w, m_w, p, p.dt)
+                        cmd = u[b, t]
+                        if ti.static(feedback):  # TVLQR: u_k = ū_k - H_k (x_k - x̄_k)
+                            cmd += policy[t, 2 * NX]
+                            for j in ti.static(range(NX)):
+                                cmd -= policy[t, NX + j] * (g[j] - policy[t, j])
+                        g = glider_step(g, cmd, f_w, m_w, p, p.dt)
                     if ti.static(record):
                         snap_flags[b, t, 0] = nw
                         for q in range(n_pairs):
