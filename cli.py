@@ -286,5 +286,120 @@ def bench(
             fail(f"--json {json_path}: cannot write ({err.strerror or err})", 1)
 
 
+@app.command()
+def plan(
+    mission: Annotated[str, typer.Option("--mission", "-m", help="Mission YAML.")] = "perch.yaml",
+    iterations: Annotated[
+        int | None,
+        typer.Option(min=1, max=10000, help="MPPI iterations (default: the mission's offline)."),
+    ] = None,
+    out: Annotated[Path | None, typer.Option(help="Plan file (.npz).")] = None,
+    log: Annotated[Path | None, typer.Option(help="Rerun log (.rrd).")] = None,
+    json_path: Annotated[Path | None, typer.Option("--json", help="Write a summary.")] = None,
+    sweep: Annotated[bool, typer.Option(help="Initial-ẋ sweep of the plan's policies.")] = False,
+    sweep_points: Annotated[int, typer.Option(min=2, max=1001)] = 21,
+    figure: Annotated[Path | None, typer.Option(help="Sweep figure (.png).")] = None,
+    arch: Annotated[ArchChoice, typer.Option(help="Taichi backend.")] = ArchChoice.cpu,
+    threads: Annotated[int | None, typer.Option(min=1, help="CPU threads.")] = None,
+) -> None:
+    """Plan the perch (MPPI over VPM rollouts) and its least-squares TVLQR policy."""
+    m = _load(mission, {})
+    from vpm_taichi import runtime
+
+    runtime.init(arch.value, "f32", threads)
+    from vpm_taichi import perching, recording, scenarios
+
+    sim = scenarios.simulator_for(m)
+    planner = perching.PerchPlanner(sim, perching.settings_from(m))
+    x0 = np.asarray(m.simulation.initial_state, float)
+    base = sim.initial_state(x0)
+    ring = perching.ring_from(m.disturbance, sim.dt)
+    n = m.planner.horizon_steps
+    mean0 = scenarios.elevator_rates(m.simulation.elevator_rate_schedule, n, sim.dt)
+    its = iterations or m.planner.offline_iterations
+    result = planner.plan(base, mean0, ring, iterations=its)
+    last = result.mppi.iterations[-1]
+    sample_traj = planner.rollouts(base, last.samples, ring).traj
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    out = out or LOG_DIR / f"plan-{stamp}.npz"
+    log = log or LOG_DIR / f"plan-{stamp}.rrd"
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        result.save(out)
+        rec = recording.open_recording(log)
+    except OSError as err:
+        fail(f"cannot write {err.filename}: {err.strerror}", 1)
+    recording.log_plan(rec, result, sample_traj, last.costs, sim.glider, sim.layout)
+
+    t = result.timings
+    err = result.final_error(planner.target)
+    hist = result.cost_history
+    k = planner.settings.mppi.samples
+    typer.echo(
+        f"MPPI: {its} iterations x {k} samples x {n} steps in {t['mppi_s']:.2f} s "
+        f"({1e3 * t['mppi_s'] / its:.0f} ms per iteration)"
+    )
+    typer.echo(
+        "terminal cost J per iteration: "
+        + " ".join(f"{c:.3g}" for c in hist[:: max(1, len(hist) // 12)])
+        + f" ... {hist[-1]:.3g}"
+    )
+    xf = np.array(err["final_state"])
+    typer.echo(
+        "nominal final state [x, z, θ, φ, ẋ, ż, θ̇] = "
+        + np.array2string(xf, precision=3, separator=", ")
+        + f"; position error {100 * err['position_m']:.1f} cm, pitch error "
+        f"{math.degrees(err['pitch_rad']):+.1f}° (x_d = "
+        + np.array2string(planner.target, precision=3, separator=", ")
+        + ")"
+    )
+    typer.echo(
+        f"policy: {planner.settings.fit_samples} rollouts {1e3 * t['fit_rollouts_s']:.1f} ms, "
+        f"least-squares fit {1e3 * t['fit_s']:.1f} ms, Riccati {1e3 * t['riccati_s']:.1f} ms; "
+        f"fit residual (RMS acceleration) median {np.median(result.fit_residual):.3g}"
+    )
+    summary = {
+        "mission": mission,
+        "iterations": its,
+        "cost_history": hist,
+        "final_error": err,
+        "timings_s": t,
+        "plan": str(out),
+        "log": str(log),
+    }
+    if sweep:
+        fd = planner.fd_model(base, result.x_nominal, result.u_nominal, ring)
+        fd_gains = planner.gains(fd)
+        x_dot = np.linspace(6.0, 8.0, sweep_points)
+        sw = perching.sweep_initial_speed(planner, base, result, fd_gains, x_dot, ring)
+        recording.log_sweep(rec, sw)
+        fig = figure or LOG_DIR / f"sweep-{stamp}.png"
+        from vpm_taichi import figures
+
+        figures.sweep_figure(sw, fig)
+        typer.echo(f"sweep of initial ẋ over [6, 8] m/s ({sweep_points} points), closed loop:")
+
+        def span(roa) -> str:
+            return f"[{roa[0]:.2f}, {roa[1]:.2f}] m/s" if roa else "none"
+
+        for name in sw.cost:
+            typer.echo(
+                f"  {name:>9}: median cost {np.median(sw.cost[name]):.3g}; region of attraction"
+                f" for < 5 cm to x_d {span(sw.roa(name))}, to the nominal's end "
+                f"{span(sw.roa(name, tracking=True))}"
+            )
+        typer.echo(f"figure: {fig}")
+        summary["sweep"] = sw.summary()
+        summary["figure"] = str(fig)
+    recording.close_recording(rec)
+    typer.echo(f"plan: {out}\nlog: {log}\nopen it with: rerun {log}")
+    if json_path is not None:
+        try:
+            json_path.parent.mkdir(parents=True, exist_ok=True)
+            json_path.write_text(json.dumps(summary, indent=2))
+        except OSError as e:
+            fail(f"--json {json_path}: cannot write ({e.strerror or e})", 1)
+
+
 if __name__ == "__main__":
     app()

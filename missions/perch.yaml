@@ -33,3 +33,21 @@ simulation:
   precision: f64
   initial_state: [0.0, 0.0, 0.0, 0.0, 7.0, 0.0, 0.0]   # x, z, θ, φ, ẋ, ż, θ̇
   elevator_rate_schedule: [[0.0, -4.0], [0.15, 0.0]]    # [t_start, φ̇]: pull up, then hold
+planner:                    # MPPI, paper §IV-A
+  horizon_steps: 77
+  samples: 256
+  iterations: 3             # per replan in flight
+  offline_iterations: 40    # vpm plan
+  temperature: 0.05         # λ
+  noise_std: 3.0            # σ [rad/s] per step
+  noise_smoothing_steps: 5  # moving-average window of the noise (1 = white)
+  target_state: [3.5, 0.0, 0.7853981634, 0.0, 0.5, -0.5, 0.0]   # x_d
+  terminal_weights: [10, 10, 1, 0, 0.2, 0.2, 0.2]                # Q
+  seed: 0
+policy:                     # least squares + TVLQR, paper §IV-B
+  samples: 256              # K perturbed rollouts
+  state_std: [0.01, 0.01, 0.01, 0.01, 0.1, 0.1, 0.1]   # Σ_x^½
+  input_std: 1.0                                        # Σ_u^½ [rad/s]
+  state_weights: [0.1, 0.1, 5.0, 0.1, 0.1, 0.1, 5.0]   # Q_c
+  final_weights: [400, 400, 10, 1, 1, 1, 1]            # Q_f,c
+  input_weight: 0.01                                    # R_c

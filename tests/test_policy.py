@@ -31,8 +31,9 @@ def test_scalar_riccati_closed_form():
 
 def _true_blocks(n):
     t = np.linspace(0, 1, n)[:, None, None]
-    a_hat = np.array([[-2.0, 0.5, -0.3, 0.1, 0.2], [8.0, -1.0, 0.2, -0.6, 0.0],
-                      [-30.0, -40.0, 0.5, 0.3, -4.0]])[None] * (1 + 0.3 * t)
+    a_hat = np.array(
+        [[-2.0, 0.5, -0.3, 0.1, 0.2], [8.0, -1.0, 0.2, -0.6, 0.0], [-30.0, -40.0, 0.5, 0.3, -4.0]]
+    )[None] * (1 + 0.3 * t)
     b_hat = np.array([[0.1], [-0.4], [-2.5]])[None] * (1 - 0.2 * t)
     return a_hat, b_hat
 

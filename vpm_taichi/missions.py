@@ -117,6 +117,45 @@ class DisturbanceSection(_Strict):
     inject_time: Annotated[float, Field(ge=0)] = 0.3
 
 
+State7 = tuple[float, float, float, float, float, float, float]
+Weights7 = tuple[
+    Annotated[float, Field(ge=0)],
+    Annotated[float, Field(ge=0)],
+    Annotated[float, Field(ge=0)],
+    Annotated[float, Field(ge=0)],
+    Annotated[float, Field(ge=0)],
+    Annotated[float, Field(ge=0)],
+    Annotated[float, Field(ge=0)],
+]
+
+
+class PlannerSection(_Strict):
+    """MPPI (paper §IV-A): terminal cost J = (x_f − x_d)ᵀ Q (x_f − x_d) over the horizon."""
+
+    horizon_steps: Annotated[int, Field(ge=1, le=10000)] = 77
+    samples: Annotated[int, Field(ge=2, le=65536)] = 256
+    iterations: Annotated[int, Field(ge=1, le=1000)] = 3  # per replan in flight
+    offline_iterations: Annotated[int, Field(ge=1, le=10000)] = 40  # `vpm plan`
+    temperature: Annotated[float, Field(gt=0)] = 0.05  # λ
+    noise_std: Annotated[float, Field(gt=0, le=100)] = 3.0  # σ [rad/s] per step
+    noise_smoothing_steps: Annotated[int, Field(ge=1, le=1000)] = 5  # moving-average window
+    target_state: State7 = (3.5, 0.0, math.pi / 4, 0.0, 0.5, -0.5, 0.0)  # x_d
+    terminal_weights: Weights7 = (10.0, 10.0, 1.0, 0.0, 0.2, 0.2, 0.2)  # diag Q
+    seed: int = 0
+
+
+class PolicySection(_Strict):
+    """Least-squares system synthesis and TVLQR (paper §IV-B)."""
+
+    samples: Annotated[int, Field(ge=8, le=65536)] = 256  # K
+    state_std: Weights7 = (0.01, 0.01, 0.01, 0.01, 0.1, 0.1, 0.1)  # Σ_x^½
+    input_std: Annotated[float, Field(ge=0, le=100)] = 1.0  # Σ_u^½ [rad/s]
+    state_weights: Weights7 = (0.1, 0.1, 5.0, 0.1, 0.1, 0.1, 5.0)  # diag Q_c
+    final_weights: Weights7 = (400.0, 400.0, 10.0, 1.0, 1.0, 1.0, 1.0)  # diag Q_f,c
+    input_weight: Annotated[float, Field(gt=0)] = 0.01  # R_c
+    fd_eps: tuple[float, float, float, float, float, float] = (1e-3, 1e-3, 1e-2, 1e-2, 1e-2, 1e-2)
+
+
 class Mission(_Strict):
     """A whole mission file."""
 
@@ -125,6 +164,8 @@ class Mission(_Strict):
     model: ModelSection = ModelSection()
     simulation: SimulationSection = SimulationSection()
     disturbance: DisturbanceSection | None = None
+    planner: PlannerSection = PlannerSection()
+    policy: PolicySection = PolicySection()
 
 
 def _location(loc: tuple) -> str:

@@ -18,13 +18,15 @@ import numpy as np
 
 @dataclass(frozen=True)
 class MPPIConfig:
-    """samples K, iterations per plan, temperature λ, noise σ [rad/s] per step, seed."""
+    """samples K, iterations per plan, temperature λ, noise σ [rad/s] per step, seed;
+    smoothing: moving-average window [steps] of the noise (1 = white), rescaled to σ."""
 
     samples: int = 256
     iterations: int = 3
     temperature: float = 0.5
     noise_std: float = 3.0
     seed: int = 0
+    smoothing: int = 1
 
 
 @dataclass
@@ -66,7 +68,7 @@ class MPPI:
     def iterate(self, mean: np.ndarray, cost_fn: Callable[[np.ndarray], np.ndarray]):
         """One MPPI update of `mean` (T,); cost_fn maps samples (K, T) to costs (K,)."""
         k, t = self.config.samples, len(mean)
-        noise = self.rng.normal(0.0, self.config.noise_std, (k, t))
+        noise = self._noise(k, t)
         noise[0] = 0.0
         samples = np.clip(mean[None, :] + noise, self.u_min, self.u_max)
         costs = np.asarray(cost_fn(samples), float)
@@ -74,6 +76,15 @@ class MPPI:
         w = np.exp(-(costs - costs.min()) / self.config.temperature)
         w /= w.sum()
         return w @ samples, MPPIIteration(samples, costs, w)
+
+    def _noise(self, k: int, t: int) -> np.ndarray:
+        """(k, t) samples of N(0, σ²) per step, moving-average smoothed over `smoothing`."""
+        w = self.config.smoothing
+        white = self.rng.normal(0.0, 1.0, (k, t + w - 1))
+        if w > 1:
+            c = np.cumsum(np.pad(white, ((0, 0), (1, 0))), axis=1)
+            white = (c[:, w:] - c[:, :-w]) / np.sqrt(w)  # window sum / √w keeps unit variance
+        return self.config.noise_std * white
 
     def optimize(
         self,

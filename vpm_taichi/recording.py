@@ -187,3 +187,85 @@ def log_run(rec: rr.RecordingStream, run: Run, glider: GliderParams, layout: Pla
     log_glider(rec, run, glider, layout)
     log_wake(rec, run)
     log_loads(rec, run)
+
+
+def _cost_colors(costs: np.ndarray, alpha: int) -> np.ndarray:
+    """Green (low cost) → red (high), on the rank of each cost."""
+    rank = np.argsort(np.argsort(costs)) / max(len(costs) - 1, 1)
+    return np.stack(
+        [255 * rank, 200 * (1 - rank), np.full_like(rank, 60), np.full_like(rank, alpha)], -1
+    ).astype(np.uint8)
+
+
+def log_plan(
+    rec: rr.RecordingStream,
+    plan,
+    sample_traj: np.ndarray | None,
+    sample_costs: np.ndarray | None,
+    glider: GliderParams,
+    layout: PlateLayout,
+) -> None:
+    """A plan: the last MPPI iteration's samples as faint strips coloured by cost, the
+    nominal path and its glider poses, its states and input, and the cost per iteration."""
+    if sample_traj is not None:
+        rec.log(
+            f"{SCENE}/plan/samples",
+            rr.LineStrips3D(
+                [_xyz(t[:, [X, Z]]) for t in sample_traj],
+                colors=_cost_colors(sample_costs, 40),
+                radii=0.002,
+            ),
+            static=True,
+        )
+    x = plan.x_nominal
+    rec.log(
+        f"{SCENE}/plan/nominal",
+        rr.LineStrips3D([_xyz(x[:, [X, Z]])], colors=[(0, 0, 0)], radii=0.006),
+        static=True,
+    )
+    seg = surfaces(x, glider, layout)
+    poses = [
+        _xyz(seg[name][k]) for k in range(0, len(x), 7) for name in ("wing", "body", "elevator")
+    ]
+    rec.log(f"{SCENE}/plan/poses", rr.LineStrips3D(poses, colors=[(60, 60, 60)]), static=True)
+    times = np.arange(len(x) - 1) * plan.dt
+    idx = _time_columns(times)
+    series = {
+        "theta_deg": np.degrees(x[:-1, THETA]),
+        "elevator_deg": np.degrees(x[:-1, PHI]),
+        "x_dot": x[:-1, 4],
+        "z_dot": x[:-1, 5],
+        "elevator_rate": plan.u_nominal,
+        "fit_residual": plan.fit_residual,
+    }
+    for name, v in series.items():
+        rec.log(f"{PLOTS}/plan/{name}", rr.SeriesLines(names=name), static=True)
+        rec.send_columns(f"{PLOTS}/plan/{name}", indexes=idx, columns=rr.Scalars.columns(scalars=v))
+    costs = np.asarray(plan.cost_history, float)
+    rec.log(f"{PLOTS}/plan/cost", rr.SeriesLines(names="terminal cost J"), static=True)
+    rec.send_columns(
+        f"{PLOTS}/plan/cost",
+        indexes=[rr.TimeColumn("iteration", sequence=np.arange(len(costs)))],
+        columns=rr.Scalars.columns(scalars=costs),
+    )
+
+
+SWEEP_COLORS = {"open loop": (120, 120, 120), "LS-TVLQR": (30, 120, 220), "FD-TVLQR": (220, 80, 30)}
+
+
+def log_sweep(rec: rr.RecordingStream, sweep) -> None:
+    """The initial-ẋ sweep: each policy's closed-loop paths, final cost and error against ẋ₀
+    (on the timeline `initial_xdot_mm_s`)."""
+    idx = [rr.TimeColumn("initial_xdot_mm_s", sequence=np.round(sweep.x_dot * 1000).astype(int))]
+    for name, traj in sweep.traj.items():
+        key = name.lower().replace(" ", "_")
+        col = SWEEP_COLORS[name]
+        rec.log(
+            f"{SCENE}/sweep/{key}",
+            rr.LineStrips3D([_xyz(t[:, [X, Z]]) for t in traj], colors=[col], radii=0.002),
+            static=True,
+        )
+        for what, values in (("cost", sweep.cost[name]), ("position_error_m", sweep.error[name])):
+            path = f"{PLOTS}/sweep/{what}/{key}"
+            rec.log(path, rr.SeriesLines(names=name, colors=[col]), static=True)
+            rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=values))

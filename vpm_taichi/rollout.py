@@ -36,6 +36,10 @@ class FeedbackLaw:
     gains: np.ndarray
     u_ref: np.ndarray
 
+    def shifted(self, steps: int) -> FeedbackLaw:
+        """The law from step `steps` on."""
+        return FeedbackLaw(self.x_ref[steps:], self.gains[steps:], self.u_ref[steps:])
+
 
 def _round_up(n: int, k: int) -> int:
     return -(-n // k) * k
@@ -126,6 +130,12 @@ class BatchState:
 
     def copy(self) -> BatchState:
         return BatchState(**{f.name: getattr(self, f.name).copy() for f in fields(self)})
+
+    def tile(self, k: int) -> BatchState:
+        """k copies of this state's single instance, as a batch of k."""
+        if self.batch != 1:
+            raise ValueError(f"tile needs a batch of 1, got {self.batch}")
+        return BatchState(**{f.name: np.repeat(getattr(self, f.name), k, 0) for f in fields(self)})
 
     def select(self, index: np.ndarray | slice | int) -> BatchState:
         """The instances `index` as a new state (a copy)."""
@@ -352,3 +362,27 @@ class Simulator:
             want = np.int32 if f.name in ("wake_count", "disturbance_active") else self.dtype
             if a.dtype != want or not a.flags.c_contiguous:
                 raise ValueError(f"state.{f.name} must be C-contiguous {np.dtype(want).name}")
+
+
+def concat(parts: list[RolloutResult]) -> RolloutResult:
+    """Join consecutive rollouts of the same instances along time."""
+
+    def join(name: str, items: list) -> np.ndarray:
+        if name == "traj":  # each part repeats the previous part's final state
+            return np.concatenate([items[0]] + [a[:, 1:] for a in items[1:]], axis=1)
+        return np.concatenate(items, axis=1)
+
+    out = {
+        f.name: join(f.name, [getattr(p, f.name) for p in parts])
+        for f in fields(RolloutResult)
+        if f.name != "wake"
+    }
+    if parts[0].wake is not None:
+        wakes = [p.wake for p in parts]
+        out["wake"] = WakeHistory(
+            **{
+                f.name: join(f.name, [getattr(w, f.name) for w in wakes])
+                for f in fields(WakeHistory)
+            }
+        )
+    return RolloutResult(**out)

@@ -10,13 +10,13 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 
 from .glider import NX, THETA, THETADOT, XDOT, X
 from .missions import DisturbanceSection, Mission
-from .rollout import RolloutResult, Simulator, WakeHistory
+from .rollout import RolloutResult, Simulator, concat
 
 
 @dataclass
@@ -59,30 +59,6 @@ def pitch_ramp(speed: float, rate: float, pitch_max: float, steps: int, dt: floa
     kin[:, THETA] = np.minimum(rate * t, pitch_max)
     kin[:, THETADOT] = np.where(rate * t < pitch_max, rate, 0.0)
     return kin
-
-
-def concat(parts: list[RolloutResult]) -> RolloutResult:
-    """Join consecutive rollouts of the same instances along time."""
-
-    def join(name: str, items: list) -> np.ndarray:
-        if name == "traj":  # each part repeats the previous part's final state
-            return np.concatenate([items[0]] + [a[:, 1:] for a in items[1:]], axis=1)
-        return np.concatenate(items, axis=1)
-
-    out = {
-        f.name: join(f.name, [getattr(p, f.name) for p in parts])
-        for f in fields(RolloutResult)
-        if f.name != "wake"
-    }
-    if parts[0].wake is not None:
-        wakes = [p.wake for p in parts]
-        out["wake"] = WakeHistory(
-            **{
-                f.name: join(f.name, [getattr(w, f.name) for w in wakes])
-                for f in fields(WakeHistory)
-            }
-        )
-    return RolloutResult(**out)
 
 
 def run(

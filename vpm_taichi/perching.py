@@ -1,0 +1,382 @@
+"""The perch (paper §IV–V): MPPI over batched VPM rollouts, a least-squares TVLQR policy around
+the nominal, the finite-difference baseline, and closed-loop evaluation.
+
+Everything a plan is made from comes from rollouts of the same `Simulator` from one full model
+state (glider, wake, disturbance): the current vortex state is part of the plan's input.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .glider import NX, X, Z
+from .planner import MPPI, MPPIConfig, MPPIResult, terminal_cost
+from .policy import LinearModel, applied_rates, finite_difference, fit_least_squares, tvlqr
+from .rollout import BatchState, FeedbackLaw, RolloutResult, Simulator, concat
+
+
+@dataclass(frozen=True)
+class RingEvent:
+    """A disturbance pair injected `step` steps after the plan's start (paper §V)."""
+
+    step: int
+    center: tuple[float, float]
+    direction: float  # rad
+    separation: float  # m
+    speed: float  # m/s
+
+
+@dataclass(frozen=True)
+class PerchSettings:
+    """The perch problem and the policy synthesis (defaults: the paper's §V-A values)."""
+
+    target: tuple[float, ...] = (3.5, 0.0, math.pi / 4, 0.0, 0.5, -0.5, 0.0)  # x_d
+    weights: tuple[float, ...] = (10.0, 10.0, 1.0, 0.0, 0.2, 0.2, 0.2)  # Q (MPPI)
+    horizon: int = 77
+    mppi: MPPIConfig = MPPIConfig()
+    fit_samples: int = 256  # K
+    state_std: tuple[float, ...] = (0.01, 0.01, 0.01, 0.01, 0.1, 0.1, 0.1)  # Σ_x^½
+    input_std: float = 1.0  # Σ_u^½ [rad/s]
+    q_track: tuple[float, ...] = (0.1, 0.1, 5.0, 0.1, 0.1, 0.1, 5.0)  # Q_c
+    q_final: tuple[float, ...] = (400.0, 400.0, 10.0, 1.0, 1.0, 1.0, 1.0)  # Q_f,c
+    r_input: float = 0.01  # R_c
+    fd_eps: tuple[float, ...] = (1e-3, 1e-3, 1e-2, 1e-2, 1e-2, 1e-2)  # θ, φ, ẋ, ż, θ̇, u
+    seed: int = 0
+
+
+@dataclass
+class Plan:
+    """A planned perch: nominal x̄ (N+1, 7), ū (N,) [rad/s], TVLQR gains H (N, 7), and how
+    it was made. `feedback_law()` is what `vpm fly` and `vpm simulate --plan` apply."""
+
+    dt: float
+    x_nominal: np.ndarray
+    u_nominal: np.ndarray
+    gains: np.ndarray
+    fit_residual: np.ndarray
+    cost_history: list[float]
+    timings: dict[str, float]
+    settings: dict = field(default_factory=dict)
+    mppi: MPPIResult | None = None  # not saved
+
+    def feedback_law(self) -> FeedbackLaw:
+        return FeedbackLaw(self.x_nominal[:-1], self.gains, self.u_nominal)
+
+    def final_error(self, target: np.ndarray) -> dict[str, float]:
+        xf = self.x_nominal[-1]
+        return {
+            "position_m": float(np.hypot(xf[X] - target[X], xf[Z] - target[Z])),
+            "pitch_rad": float(xf[2] - target[2]),
+            "final_state": xf.tolist(),
+        }
+
+    def save(self, path: Path) -> None:
+        meta = {
+            "dt": self.dt,
+            "cost_history": self.cost_history,
+            "timings": self.timings,
+            "settings": self.settings,
+        }
+        np.savez(
+            path,
+            x_nominal=self.x_nominal,
+            u_nominal=self.u_nominal,
+            gains=self.gains,
+            fit_residual=self.fit_residual,
+            meta=np.array(json.dumps(meta)),
+        )
+
+    @classmethod
+    def load(cls, path: Path) -> Plan:
+        with np.load(path, allow_pickle=False) as f:
+            meta = json.loads(str(f["meta"]))
+            return cls(
+                dt=meta["dt"],
+                x_nominal=f["x_nominal"],
+                u_nominal=f["u_nominal"],
+                gains=f["gains"],
+                fit_residual=f["fit_residual"],
+                cost_history=meta["cost_history"],
+                timings=meta["timings"],
+                settings=meta["settings"],
+            )
+
+
+class PerchPlanner:
+    """Plans and evaluates perches with one simulator (one Δt, glider, model, precision)."""
+
+    def __init__(self, sim: Simulator, settings: PerchSettings) -> None:
+        self.sim = sim
+        self.settings = settings
+        g = sim.glider
+        self.mppi = MPPI(settings.mppi, -g.elevator_rate_max, g.elevator_rate_max)
+        self.target = np.asarray(settings.target, float)
+        self.weights = np.asarray(settings.weights, float)
+        self.rng = np.random.default_rng(settings.seed)
+
+    # -- rollouts -------------------------------------------------------------------------
+    def rollouts(
+        self,
+        base: BatchState,
+        u: np.ndarray,
+        ring: RingEvent | None = None,
+        glider: np.ndarray | None = None,
+        feedback: FeedbackLaw | None = None,
+    ) -> RolloutResult:
+        """Roll out K copies of the full state `base` (batch 1) under u (K, T), optionally
+        from other glider states (K, 7), injecting the ring at its step."""
+        k, steps = u.shape
+        state = base.tile(k)
+        if glider is not None:
+            state.glider[:] = glider
+        cut = ring.step if ring is not None and 0 <= ring.step < steps else None
+        if cut is None:
+            return self.sim.rollout(state, u, feedback=feedback)
+        first = self.sim.rollout(state, u[:, :cut], feedback=feedback) if cut > 0 else None
+        self.sim.inject_disturbance(state, ring.center, ring.direction, ring.separation, ring.speed)
+        fb = None if feedback is None else feedback.shifted(cut)
+        second = self.sim.rollout(state, u[:, cut:], feedback=fb)
+        return second if first is None else concat([first, second])
+
+    def costs(self, base: BatchState, ring: RingEvent | None):
+        """J of each sampled sequence: the MPPI cost function for this start state."""
+
+        def cost_fn(u: np.ndarray) -> np.ndarray:
+            res = self.rollouts(base, u, ring)
+            return terminal_cost(res.traj[:, -1], self.target, self.weights)
+
+        return cost_fn
+
+    # -- planning -------------------------------------------------------------------------
+    def plan(
+        self,
+        base: BatchState,
+        mean: np.ndarray,
+        ring: RingEvent | None = None,
+        iterations: int | None = None,
+    ) -> Plan:
+        """MPPI from `mean` (T,), the nominal rollout of the result, and its LS-TVLQR policy."""
+        t0 = time.perf_counter()
+        result = self.mppi.optimize(mean, self.costs(base, ring), iterations)
+        t1 = time.perf_counter()
+        nominal = self.rollouts(base, result.mean[None], ring).traj[0]
+        u_nom = applied_rates(nominal, self.sim.dt)
+        model, t_rollouts = self.fit(base, nominal, u_nom, ring)
+        t2 = time.perf_counter()
+        gains = self.gains(model)
+        t3 = time.perf_counter()
+        return Plan(
+            dt=self.sim.dt,
+            x_nominal=nominal,
+            u_nominal=u_nom,
+            gains=gains,
+            fit_residual=model.residual,
+            cost_history=result.cost_history + [float(self._cost(nominal))],
+            timings={
+                "mppi_s": t1 - t0,
+                "fit_rollouts_s": t_rollouts,
+                "fit_s": t2 - t1 - t_rollouts,
+                "riccati_s": t3 - t2,
+            },
+            settings={
+                "perch": _jsonable(asdict(self.settings)),
+                "iterations": len(result.iterations),
+            },
+            mppi=result,
+        )
+
+    def fit(self, base, nominal, u_nom, ring=None) -> tuple[LinearModel, float]:
+        """Least-squares model from K perturbed rollouts; returns it and the rollout time."""
+        s = self.settings
+        k = s.fit_samples
+        x0 = nominal[0] + self.rng.normal(0.0, 1.0, (k, NX)) * np.asarray(s.state_std)
+        u = u_nom[None] + self.rng.normal(0.0, s.input_std, (k, len(u_nom)))
+        x0[0], u[0] = nominal[0], u_nom  # the nominal is one of the samples
+        t0 = time.perf_counter()
+        samples = self.rollouts(base, u, ring, glider=x0).traj
+        return fit_least_squares(nominal, samples, self.sim.dt), time.perf_counter() - t0
+
+    def fd_model(self, base, nominal, u_nom, ring=None) -> LinearModel:
+        """The finite-difference baseline: one-step central differences at each nominal step,
+        each from the nominal's full model state (wake included) at that step."""
+        states = []
+        state = base.tile(1)
+        for k in range(len(u_nom)):
+            if ring is not None and ring.step == k:
+                self.sim.inject_disturbance(
+                    state, ring.center, ring.direction, ring.separation, ring.speed
+                )
+            states.append(state.copy())
+            self.sim.rollout(state, u_nom[None, k : k + 1])
+
+        def step_fn(k, x, u):
+            st = states[k].tile(len(x))
+            st.glider[:] = x
+            return self.sim.rollout(st, u[:, None]).traj[:, -1]
+
+        return finite_difference(
+            step_fn, nominal, u_nom, self.sim.dt, np.asarray(self.settings.fd_eps)
+        )
+
+    def gains(self, model: LinearModel) -> np.ndarray:
+        """TVLQR gains H_k (N, 7). The paper integrates the continuous Riccati equation, i.e.
+        its Q_c and R_c weigh ∫(δxᵀQ_c δx + R_c δu²) dt: discretized, Q_c Δt and R_c Δt per
+        step against the terminal Q_f,c. (Taken per step, the running θ and θ̇ terms outweigh
+        Q_f,c and the policy lands further from the perch than open loop, even on the fitted
+        linear model.)"""
+        s, dt = self.settings, self.sim.dt
+        H, _ = tvlqr(
+            model.A,
+            model.B,
+            np.diag(s.q_track) * dt,
+            np.array([[s.r_input * dt]]),
+            np.diag(s.q_final),
+        )
+        return H[:, 0, :]
+
+    # -- evaluation -----------------------------------------------------------------------
+    def closed_loop(
+        self,
+        base: BatchState,
+        x0: np.ndarray,
+        law: FeedbackLaw | None,
+        u_open: np.ndarray,
+        ring: RingEvent | None = None,
+    ) -> RolloutResult:
+        """Fly K initial glider states x0 (K, 7) under a feedback law (or open loop u_open)."""
+        u = np.zeros((len(x0), len(u_open))) if law is not None else np.tile(u_open, (len(x0), 1))
+        return self.rollouts(base, u, ring, glider=x0, feedback=law)
+
+    def _cost(self, traj: np.ndarray) -> float:
+        return float(terminal_cost(traj[-1], self.target, self.weights))
+
+
+@dataclass
+class Sweep:
+    """Closed-loop final cost and position error against the initial ẋ (paper Fig. ic-sweep).
+
+    x_dot (S,); per policy name ("open loop", "LS-TVLQR", "FD-TVLQR"): cost (S,) J, error (S,)
+    final distance to x_d [m], tracking (S,) final distance to the nominal's end [m], traj
+    (S, N+1, 7). `roa` is the interval of ẋ around the nominal whose error stays under
+    `tolerance` (None if the nominal's own does not)."""
+
+    x_dot: np.ndarray
+    nominal_x_dot: float
+    tolerance: float
+    cost: dict[str, np.ndarray]
+    error: dict[str, np.ndarray]
+    tracking: dict[str, np.ndarray]
+    traj: dict[str, np.ndarray]
+
+    def roa(self, name: str, tracking: bool = False) -> tuple[float, float] | None:
+        ok = (self.tracking if tracking else self.error)[name] < self.tolerance
+        i = int(np.argmin(np.abs(self.x_dot - self.nominal_x_dot)))
+        if not ok[i]:
+            return None
+        lo = hi = i
+        while lo > 0 and ok[lo - 1]:
+            lo -= 1
+        while hi < len(ok) - 1 and ok[hi + 1]:
+            hi += 1
+        return float(self.x_dot[lo]), float(self.x_dot[hi])
+
+    def summary(self) -> dict:
+        return {
+            "x_dot": self.x_dot.tolist(),
+            "tolerance_m": self.tolerance,
+            "policies": {
+                n: {
+                    "cost": self.cost[n].tolist(),
+                    "position_error_m": self.error[n].tolist(),
+                    "tracking_error_m": self.tracking[n].tolist(),
+                    "roa_x_dot": self.roa(n),
+                    "tracking_roa_x_dot": self.roa(n, tracking=True),
+                }
+                for n in self.cost
+            },
+        }
+
+
+def sweep_initial_speed(
+    planner: PerchPlanner,
+    base: BatchState,
+    plan: Plan,
+    fd_gains: np.ndarray,
+    x_dot: np.ndarray,
+    ring: RingEvent | None = None,
+    tolerance: float = 0.05,
+) -> Sweep:
+    """Fly the plan from initial ẋ values open loop, with LS-TVLQR and with FD-TVLQR."""
+    x0 = np.tile(plan.x_nominal[0], (len(x_dot), 1))
+    x0[:, 4] = x_dot
+    laws = {
+        "open loop": None,
+        "LS-TVLQR": plan.feedback_law(),
+        "FD-TVLQR": FeedbackLaw(plan.x_nominal[:-1], fd_gains, plan.u_nominal),
+    }
+    out = Sweep(x_dot, float(plan.x_nominal[0, 4]), tolerance, {}, {}, {}, {})
+    for name, law in laws.items():
+        traj = planner.closed_loop(base, x0, law, plan.u_nominal, ring).traj
+        out.traj[name] = traj
+        out.cost[name] = terminal_cost(traj[:, -1], planner.target, planner.weights)
+        out.error[name] = position_error(traj, planner.target)
+        out.tracking[name] = position_error(traj, plan.x_nominal[-1])
+    return out
+
+
+def settings_from(mission) -> PerchSettings:
+    """The perch settings of a `missions.Mission`."""
+    pl, po = mission.planner, mission.policy
+    return PerchSettings(
+        target=tuple(pl.target_state),
+        weights=tuple(pl.terminal_weights),
+        horizon=pl.horizon_steps,
+        mppi=MPPIConfig(
+            samples=pl.samples,
+            iterations=pl.iterations,
+            temperature=pl.temperature,
+            noise_std=pl.noise_std,
+            seed=pl.seed,
+            smoothing=pl.noise_smoothing_steps,
+        ),
+        fit_samples=po.samples,
+        state_std=tuple(po.state_std),
+        input_std=po.input_std,
+        q_track=tuple(po.state_weights),
+        q_final=tuple(po.final_weights),
+        r_input=po.input_weight,
+        fd_eps=tuple(po.fd_eps),
+        seed=pl.seed,
+    )
+
+
+def ring_from(disturbance, dt: float, start_time: float = 0.0) -> RingEvent | None:
+    """The mission's ring as an event relative to a plan starting at `start_time` [s]."""
+    if disturbance is None:
+        return None
+    return RingEvent(
+        step=int(round((disturbance.inject_time - start_time) / dt)),
+        center=tuple(disturbance.center),
+        direction=math.radians(disturbance.direction_deg),
+        separation=disturbance.separation,
+        speed=disturbance.speed,
+    )
+
+
+def position_error(traj: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Final position error |(x, z)_f − (x_d, z_d)| [m] of trajectories (..., N+1, 7)."""
+    return np.hypot(traj[..., -1, X] - target[X], traj[..., -1, Z] - target[Z])
+
+
+def _jsonable(d):
+    if isinstance(d, dict):
+        return {k: _jsonable(v) for k, v in d.items()}
+    if isinstance(d, tuple | list):
+        return [_jsonable(v) for v in d]
+    return d
