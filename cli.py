@@ -95,6 +95,10 @@ def simulate(
         bool | None,
         typer.Option("--disturbance/--no-disturbance", help="Fire the mission's vortex ring."),
     ] = None,
+    plan_file: Annotated[
+        Path | None,
+        typer.Option("--plan", help="Fly a `vpm plan` file: its nominal and TVLQR policy."),
+    ] = None,
     out: Annotated[Path | None, typer.Option(help="Rerun log (.rrd).")] = None,
     json_path: Annotated[Path | None, typer.Option("--json", help="Write a summary.")] = None,
     arch: Annotated[ArchChoice, typer.Option(help="Taichi backend.")] = ArchChoice.cpu,
@@ -112,6 +116,20 @@ def simulate(
         }.items()
         if v is not None
     }
+    flown = None
+    if plan_file is not None:
+        from vpm_taichi.perching import Plan
+
+        try:
+            flown = Plan.load(plan_file)
+        except (OSError, KeyError, ValueError) as err:
+            fail(f"--plan {plan_file}: not a readable plan file ({err})")
+        if motion is not Motion.glider:
+            fail("--plan flies the glider: it cannot be combined with a prescribed --motion")
+        if dt is not None and abs(dt - flown.dt) > 1e-12:
+            fail(f"--dt {dt}: the plan was made with dt = {flown.dt} and its gains need it")
+        overrides["simulation.dt"] = flown.dt
+        overrides["simulation.steps"] = steps or len(flown.u_nominal)
     m = _load(mission, overrides)
     if disturbance and m.disturbance is None:
         fail(f"--disturbance: mission {mission} has no disturbance section")
@@ -130,7 +148,13 @@ def simulate(
     u = kin = None
     n = sim_cfg.steps
     v = speed if speed is not None else float(np.hypot(x0[4], x0[5]))
-    if motion is Motion.glider:
+    law = None
+    if flown is not None:
+        if n > len(flown.u_nominal):
+            fail(f"--steps {n}: the plan covers {len(flown.u_nominal)} steps")
+        law = flown.feedback_law()
+        u = np.zeros(n)
+    elif motion is Motion.glider:
         u = scenarios.elevator_rates(sim_cfg.elevator_rate_schedule, n, sim_cfg.dt)
     elif v <= 0:
         fail("prescribed motion needs a speed > 0 (--speed)")
@@ -155,7 +179,13 @@ def simulate(
             done[0] = k
 
         result = scenarios.run(
-            sim, x0, elevator_rate=u, kinematics=kin, disturbance=ring, progress=progress
+            sim,
+            x0,
+            elevator_rate=u,
+            kinematics=kin,
+            feedback=law,
+            disturbance=ring,
+            progress=progress,
         )
     wall = time.perf_counter() - t0
     recording.log_run(rec, result, sim.glider, sim.layout)
@@ -163,6 +193,15 @@ def simulate(
 
     r = result.result
     final = r.traj[0, -1]
+    if flown is not None:
+        from vpm_taichi.perching import position_error
+
+        tgt = np.asarray(m.planner.target_state)
+        typer.echo(
+            f"flew {plan_file} closed loop: final distance to x_d "
+            f"{100 * position_error(r.traj[0], tgt):.1f} cm (plan's nominal: "
+            f"{100 * position_error(flown.x_nominal, tgt):.1f} cm)"
+        )
     summary = {
         "mission": str(mission),
         "motion": motion.value,
@@ -274,6 +313,21 @@ def bench(
         f"pair-loop ceiling (bare regularized gather, B=256, 64 sources): "
         f"{result.pair_ceiling_per_s:.3g} pairs/s; at that rate the live pairs alone take "
         + ", ".join(f"B={b}: {ms:.1f} ms" for b, ms in floor.items())
+    )
+    from vpm_taichi import perching
+
+    planner = perching.PerchPlanner(sim, perching.settings_from(m))
+    n = m.planner.horizon_steps
+    mean = scenarios.elevator_rates(m.simulation.elevator_rate_schedule, n, sim.dt)
+    result.replan = B.replan_cycle(planner, sim.initial_state(x0), mean)
+    rp, k = result.replan, m.planner.samples
+    cycle = m.planner.iterations * rp.mppi_iteration_s + rp.fit_rollouts_s + rp.fit_and_riccati_s
+    typer.echo(
+        f"replan cycle: one MPPI iteration ({k} x {n} steps) {1e3 * rp.mppi_iteration_s:.1f} ms;"
+        f" policy: {m.policy.samples} fit rollouts {1e3 * rp.fit_rollouts_s:.1f} ms, "
+        f"least-squares fit + Riccati {1e3 * rp.fit_and_riccati_s:.1f} ms (paper: 9 ms); "
+        f"{m.planner.iterations} iterations + policy = "
+        f"{1e3 * cycle:.0f} ms per replan (budget 100 ms at 10 Hz)"
     )
     if json_path is not None:
         payload = asdict(result)

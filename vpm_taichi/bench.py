@@ -49,6 +49,7 @@ class BenchResult:
     first_call_s: float
     rows: list[BenchRow] = field(default_factory=list)
     pair_ceiling_per_s: float | None = None
+    replan: ReplanTimes | None = None
 
 
 def machine_description() -> str:
@@ -99,6 +100,34 @@ def pair_ceiling(batch: int = 256, sources: int = 64, steps: int = 80, repeats: 
     pair_gather(vort, vel, 1, 1e-8, pad)
     ts = _time(lambda: pair_gather(vort, vel, steps, 1e-8, pad), repeats)
     return batch * steps * sources * sources / statistics.median(ts)
+
+
+@dataclass
+class ReplanTimes:
+    """Median seconds of the parts of one replan cycle (paper §IV-C), B = K = 256 × 77."""
+
+    mppi_iteration_s: float
+    fit_rollouts_s: float
+    fit_and_riccati_s: float
+
+
+def replan_cycle(planner, base: BatchState, mean: np.ndarray, repeats: int = 5) -> ReplanTimes:
+    """Time one MPPI iteration, the K perturbed rollouts of the policy fit, and the
+    least-squares fit plus Riccati recursion (the paper's 9 ms "policy construction")."""
+    from .policy import applied_rates, fit_least_squares
+
+    dt = planner.sim.dt
+    cost_fn = planner.costs(base, None)
+    planner.mppi.iterate(mean, cost_fn)  # warm-up
+    t_mppi = _time(lambda: planner.mppi.iterate(mean, cost_fn), repeats)
+    nominal = planner.rollouts(base, mean[None]).traj[0]
+    u_nom = applied_rates(nominal, dt)
+    samples = planner.perturbed_rollouts(base, nominal, u_nom)
+    t_roll = _time(lambda: planner.perturbed_rollouts(base, nominal, u_nom), repeats)
+    t_policy = _time(lambda: planner.gains(fit_least_squares(nominal, samples, dt)), repeats)
+    return ReplanTimes(
+        statistics.median(t_mppi), statistics.median(t_roll), statistics.median(t_policy)
+    )
 
 
 def _time(fn, repeats: int) -> list[float]:

@@ -191,16 +191,22 @@ class PerchPlanner:
             mppi=result,
         )
 
-    def fit(self, base, nominal, u_nom, ring=None) -> tuple[LinearModel, float]:
-        """Least-squares model from K perturbed rollouts; returns it and the rollout time."""
+    def perturbed_rollouts(self, base, nominal, u_nom, ring=None) -> np.ndarray:
+        """K trajectories (K, N+1, 7) from x̄_0 + N(0, Σ_x) under ū + N(0, Σ_u); sample 0 is
+        the nominal itself."""
         s = self.settings
         k = s.fit_samples
         x0 = nominal[0] + self.rng.normal(0.0, 1.0, (k, NX)) * np.asarray(s.state_std)
         u = u_nom[None] + self.rng.normal(0.0, s.input_std, (k, len(u_nom)))
-        x0[0], u[0] = nominal[0], u_nom  # the nominal is one of the samples
+        x0[0], u[0] = nominal[0], u_nom
+        return self.rollouts(base, u, ring, glider=x0).traj
+
+    def fit(self, base, nominal, u_nom, ring=None) -> tuple[LinearModel, float]:
+        """Least-squares model from K perturbed rollouts; returns it and the rollout time."""
         t0 = time.perf_counter()
-        samples = self.rollouts(base, u, ring, glider=x0).traj
-        return fit_least_squares(nominal, samples, self.sim.dt), time.perf_counter() - t0
+        samples = self.perturbed_rollouts(base, nominal, u_nom, ring)
+        t_rollouts = time.perf_counter() - t0
+        return fit_least_squares(nominal, samples, self.sim.dt), t_rollouts
 
     def fd_model(self, base, nominal, u_nom, ring=None) -> LinearModel:
         """The finite-difference baseline: one-step central differences at each nominal step,

@@ -16,7 +16,7 @@ import numpy as np
 
 from .glider import NX, THETA, THETADOT, XDOT, X
 from .missions import DisturbanceSection, Mission
-from .rollout import RolloutResult, Simulator, concat
+from .rollout import FeedbackLaw, RolloutResult, Simulator, concat
 
 
 @dataclass
@@ -67,12 +67,14 @@ def run(
     *,
     elevator_rate: np.ndarray | None = None,
     kinematics: np.ndarray | None = None,
+    feedback: FeedbackLaw | None = None,
     disturbance: DisturbanceSection | None = None,
     record_wake: bool = True,
     chunk: int = 200,
     progress: Callable[[int], None] | None = None,
 ) -> Run:
-    """Run one instance open loop; `progress(steps_done)` is called after each launch."""
+    """Run one instance open loop (or under a feedback law added to `elevator_rate`);
+    `progress(steps_done)` is called after each launch."""
     steps = len(kinematics) if kinematics is not None else len(elevator_rate)
     state = sim.initial_state(x0 if kinematics is None else kinematics[0])
     inject = None
@@ -95,6 +97,7 @@ def run(
                 state,
                 None if elevator_rate is None else elevator_rate[sl],
                 kinematics=None if kinematics is None else kinematics[sl],
+                feedback=None if feedback is None else feedback.shifted(a),
                 record_wake=record_wake,
             )
         )

@@ -1,0 +1,121 @@
+"""The perch planner on the VPM: MPPI improves, the plan file round-trips, the policy tracks."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from rerun.chunk import RrdReader
+from typer.testing import CliRunner
+
+from cli import app
+from vpm_taichi.glider import GliderParams
+from vpm_taichi.model import VPMParams
+from vpm_taichi.perching import PerchPlanner, PerchSettings, Plan, RingEvent, position_error
+from vpm_taichi.planner import MPPIConfig
+from vpm_taichi.rollout import Simulator
+
+X0 = np.array([0.0, 0.0, 0.0, 0.0, 7.0, 0.0, 0.0])
+
+
+def _make(samples=64, **mppi) -> PerchPlanner:
+    sim = Simulator(GliderParams(), VPMParams(), 0.01)
+    cfg = MPPIConfig(
+        **{"samples": samples, "temperature": 0.05, "noise_std": 3.0, "smoothing": 5, **mppi}
+    )
+    return PerchPlanner(sim, PerchSettings(mppi=cfg, fit_samples=64))
+
+
+def _pull_up(n=77):
+    u = np.zeros(n)
+    u[:15] = -4.0
+    return u
+
+
+def test_mppi_lowers_the_perch_cost_from_iteration_to_iteration():
+    planner = _make()
+    base = planner.sim.initial_state(X0)
+    res = planner.mppi.optimize(_pull_up(), planner.costs(base, None), iterations=4)
+    history = res.cost_history
+    assert history[0] > 2.0  # the pull-up guess misses the perch
+    assert all(b < a for a, b in zip(history[:4], history[1:5], strict=True)), history
+
+
+def test_rollouts_inject_the_ring_at_its_step():
+    planner = _make()
+    base = planner.sim.initial_state(X0)
+    ring = RingEvent(30, (2.0, -1.0), math.pi / 2, 0.28, 7.5)
+    u = np.tile(_pull_up(60), (2, 1))
+    with_ring = planner.rollouts(base, u, ring)
+    without = planner.rollouts(base, u, None)
+    np.testing.assert_array_equal(with_ring.traj[:, :31], without.traj[:, :31])
+    assert np.abs(with_ring.traj[:, -1] - without.traj[:, -1]).max() > 1e-3
+
+
+def test_plan_tracks_its_nominal_and_round_trips(tmp_path):
+    planner = _make()
+    base = planner.sim.initial_state(X0)
+    plan = planner.plan(base, _pull_up(), iterations=3)
+    assert plan.x_nominal.shape == (78, 7) and plan.gains.shape == (77, 7)
+    # The nominal is the rollout of ū itself (the elevator limits included).
+    replay = planner.closed_loop(base, X0[None], None, plan.u_nominal).traj[0]
+    np.testing.assert_allclose(replay, plan.x_nominal, atol=1e-9)
+    # The LS-TVLQR policy pulls launches 0.3 m/s off towards the nominal's end point.
+    x0 = np.tile(X0, (2, 1))
+    x0[:, 4] += [-0.3, 0.3]
+    open_loop = planner.closed_loop(base, x0, None, plan.u_nominal).traj
+    closed = planner.closed_loop(base, x0, plan.feedback_law(), plan.u_nominal).traj
+    end = plan.x_nominal[-1]
+    assert np.all(position_error(closed, end) < position_error(open_loop, end))
+    path = tmp_path / "p.npz"
+    plan.save(path)
+    back = Plan.load(path)
+    np.testing.assert_array_equal(back.gains, plan.gains)
+    np.testing.assert_array_equal(back.x_nominal, plan.x_nominal)
+    assert back.cost_history == pytest.approx(plan.cost_history)
+
+
+def test_vpm_plan_writes_plan_log_and_sweep(tmp_path):
+    mission = tmp_path / "m.yaml"
+    mission.write_text("planner:\n  samples: 32\npolicy:\n  samples: 32\n")
+    out, log, js, fig = (tmp_path / n for n in ("p.npz", "p.rrd", "p.json", "s.png"))
+    res = CliRunner().invoke(
+        app,
+        [
+            "plan",
+            "-m",
+            str(mission),
+            "--iterations",
+            "2",
+            "--out",
+            str(out),
+            "--log",
+            str(log),
+            "--json",
+            str(js),
+            "--sweep",
+            "--sweep-points",
+            "3",
+            "--figure",
+            str(fig),
+        ],
+    )
+    assert res.exit_code == 0, res.stderr
+    summary = json.loads(js.read_text())
+    assert len(summary["cost_history"]) == 4 and summary["final_error"]["position_m"] > 0
+    assert set(summary["sweep"]["policies"]) == {"open loop", "LS-TVLQR", "FD-TVLQR"}
+    assert Plan.load(out).gains.shape == (77, 7)
+    assert fig.stat().st_size > 10_000
+    entities = {c.entity_path for c in RrdReader(log).stream()}
+    assert {"/world/plan/samples", "/world/plan/nominal", "/plots/plan/cost"} <= entities
+    assert "/world/sweep/ls-tvlqr" in entities
+    # The plan flies in `vpm simulate`, closed loop, and refuses a time step it was not made for.
+    sim_js = tmp_path / "s.json"
+    res = CliRunner().invoke(
+        app,
+        ["simulate", "--plan", str(out), "--out", str(tmp_path / "s.rrd"), "--json", str(sim_js)],
+    )
+    assert res.exit_code == 0, res.stderr
+    assert "closed loop" in res.stdout and json.loads(sim_js.read_text())["steps"] == 77
+    res = CliRunner().invoke(app, ["simulate", "--plan", str(out), "--dt", "0.005"])
+    assert res.exit_code == 2 and "dt" in res.stderr
