@@ -1,0 +1,109 @@
+"""The PC ↔ relay (Arduino Nano) serial protocol. `firmware/relay/relay_core.h` is its C++ twin.
+
+Frame: 0xA5 0x5A | type | seq | len | payload (len ≤ 32) | CRC-16/CCITT-FALSE over
+type..payload, little-endian. After a reset the relay prints the line ``READY vpm-relay <v>``.
+
+PC → relay:   CHANNELS (0x01): len/2 × uint16 LE pulse widths [µs], channel 1 first.
+relay → PC:   PRESSURE (0x81): int32 LE [mPa];  STATUS (0x82): uint16 good, uint16 bad,
+              uint8 failsafe (neutral held after 100 ms without a valid frame).
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+
+SYNC = b"\xa5\x5a"
+MAX_PAYLOAD = 32
+CHANNELS, PRESSURE, STATUS = 0x01, 0x81, 0x82
+READY_PREFIX = b"READY vpm-relay"
+
+
+def crc16(data: bytes) -> int:
+    """CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF); crc16(b"123456789") == 0x29B1."""
+    crc = 0xFFFF
+    for byte in data:
+        crc ^= byte << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else (crc << 1)
+            crc &= 0xFFFF
+    return crc
+
+
+def encode(kind: int, seq: int, payload: bytes) -> bytes:
+    if len(payload) > MAX_PAYLOAD:
+        raise ValueError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD}")
+    body = bytes([kind, seq & 0xFF, len(payload)]) + payload
+    return SYNC + body + struct.pack("<H", crc16(body))
+
+
+def encode_channels(pulses_us: list[int], seq: int) -> bytes:
+    """A CHANNELS frame; pulse widths are clipped to the uint16 range."""
+    return encode(CHANNELS, seq, struct.pack(f"<{len(pulses_us)}H", *pulses_us))
+
+
+def encode_pressure(pascal: float, seq: int) -> bytes:
+    return encode(PRESSURE, seq, struct.pack("<i", int(round(pascal * 1000))))
+
+
+def encode_status(good: int, bad: int, failsafe: bool, seq: int) -> bytes:
+    return encode(STATUS, seq, struct.pack("<HHB", good & 0xFFFF, bad & 0xFFFF, failsafe))
+
+
+@dataclass
+class Frame:
+    kind: int
+    seq: int
+    payload: bytes
+
+    def channels(self) -> list[int]:
+        return list(struct.unpack(f"<{len(self.payload) // 2}H", self.payload))
+
+    def pressure(self) -> float:
+        return struct.unpack("<i", self.payload)[0] / 1000.0
+
+    def status(self) -> tuple[int, int, bool]:
+        good, bad, fs = struct.unpack("<HHB", self.payload)
+        return good, bad, bool(fs)
+
+
+class FrameDecoder:
+    """Incremental decoder: feed bytes, get whole frames; resynchronizes on garbage.
+
+    `corrupted` counts frames whose CRC or length failed; `skipped` bytes outside frames.
+    """
+
+    def __init__(self) -> None:
+        self.buf = bytearray()
+        self.corrupted = 0
+        self.skipped = 0
+
+    def feed(self, data: bytes) -> list[Frame]:
+        self.buf += data
+        frames = []
+        while True:
+            i = self.buf.find(SYNC)
+            if i < 0:
+                keep = 1 if self.buf[-1:] == SYNC[:1] else 0
+                self.skipped += len(self.buf) - keep
+                del self.buf[: len(self.buf) - keep]
+                return frames
+            self.skipped += i
+            del self.buf[:i]
+            if len(self.buf) < 5:
+                return frames
+            n = self.buf[4]
+            if n > MAX_PAYLOAD:
+                self.corrupted += 1
+                del self.buf[:2]
+                continue
+            if len(self.buf) < 7 + n:
+                return frames
+            body = bytes(self.buf[2 : 5 + n])
+            (crc,) = struct.unpack("<H", self.buf[5 + n : 7 + n])
+            if crc != crc16(body):
+                self.corrupted += 1
+                del self.buf[:2]
+                continue
+            frames.append(Frame(body[0], body[1], body[3:]))
+            del self.buf[: 7 + n]
