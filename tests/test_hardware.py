@@ -1,0 +1,175 @@
+"""The hardware chain with real protocol bytes: pyserial loop://, a pty with a fake relay,
+and the motioncapture mock backend."""
+
+import math
+import os
+import select
+import threading
+import time
+
+import numpy as np
+import pytest
+import serial
+
+from vpm_taichi.hardware import (
+    ElevatorCalibration,
+    HardwareError,
+    MocapClient,
+    MocapConfig,
+    PressureTrigger,
+    RelayConfig,
+    RelayLink,
+)
+from vpm_taichi.protocol import CHANNELS, FrameDecoder, encode_pressure
+
+
+def test_loop_round_trip_of_elevator_commands():
+    port = serial.serial_for_url("loop://", timeout=0.05)
+    port.write(b"boot noise\nREADY vpm-relay 1\n")
+    link = RelayLink(RelayConfig(port="loop://", ready_timeout_s=1.0), port=port)
+    link.open()
+    us = link.send_elevator(-0.3)
+    frames = link.poll()  # loop:// hands our own bytes back
+    assert [f.kind for f in frames] == [CHANNELS]
+    pulses = frames[0].channels()
+    assert len(pulses) == 8 and pulses[1] == us and pulses[0] == 1500
+    assert us == ElevatorCalibration().pulse(-0.3) < 1500
+
+
+def test_calibration_is_linear_clamped_and_reversible():
+    cal = ElevatorCalibration(neutral_us=1520, us_per_rad=400, reverse=True)
+    assert cal.pulse(0.0) == 1520 and cal.pulse(0.5) == 1320
+    assert cal.pulse(10.0) == 1000 and cal.pulse(-10.0) == 2000
+    assert cal.angle(cal.pulse(0.25)) == pytest.approx(0.25)
+
+
+class FakeRelay(threading.Thread):
+    """A relay on the master side of a pty: READY, then decodes frames, sends pressure."""
+
+    def __init__(self, pressures=(1.0, 2.0, 40.0)):
+        super().__init__(daemon=True)
+        self.master, slave = os.openpty()
+        self.path = os.ttyname(slave)
+        os.close(slave)
+        self.pressures = pressures
+        self.decoder = FrameDecoder()
+        self.frames = []
+        self.stop = threading.Event()
+
+    def run(self):
+        try:
+            time.sleep(0.3)  # a Nano boots after the DTR reset; pyserial flushed its input
+            os.write(self.master, b"READY vpm-relay 1\r\n")
+            for i, p in enumerate(self.pressures):
+                os.write(self.master, encode_pressure(p, i))
+            while not self.stop.is_set():
+                r, _, _ = select.select([self.master], [], [], 0.02)
+                if r:
+                    self.frames += self.decoder.feed(os.read(self.master, 1024))
+        except OSError:
+            pass
+
+    def unplug(self):
+        self.stop.set()
+        time.sleep(0.05)
+        os.close(self.master)
+
+
+def test_pty_round_trip_with_a_fake_relay():
+    dev = FakeRelay()
+    dev.start()
+    link = RelayLink(RelayConfig(port=dev.path, ready_timeout_s=2.0))
+    link.open()
+    for phi in (0.1, -0.2, 0.3):
+        link.send_elevator(phi)
+    deadline = time.monotonic() + 2.0
+    pressures = []
+    while time.monotonic() < deadline and (len(dev.frames) < 3 or len(pressures) < 3):
+        pressures += link.pressures()
+        time.sleep(0.01)
+    cal = ElevatorCalibration()
+    assert [f.channels()[1] for f in dev.frames[:3]] == [cal.pulse(p) for p in (0.1, -0.2, 0.3)]
+    assert pressures == [1.0, 2.0, 40.0]
+    link.close()
+    time.sleep(0.05)
+    assert dev.frames[-1].channels() == [1500] * 8  # neutral on close
+    dev.unplug()
+
+
+def test_unplugged_port_is_a_one_line_error_and_close_still_works():
+    dev = FakeRelay(pressures=())
+    dev.start()
+    link = RelayLink(RelayConfig(port=dev.path, ready_timeout_s=2.0))
+    link.open()
+    link.send_elevator(0.0)
+    dev.unplug()
+    with pytest.raises(HardwareError, match="lost") as err:
+        for _ in range(50):
+            link.send_elevator(0.1)
+            link.poll()
+            time.sleep(0.005)
+    assert "\n" not in str(err.value)
+    link.close()  # best effort neutral, no exception
+
+
+def test_missing_port_and_silent_relay():
+    with pytest.raises(HardwareError, match="/dev/ttyNOPE: cannot open"):
+        RelayLink(RelayConfig(port="/dev/ttyNOPE")).open()
+    port = serial.serial_for_url("loop://", timeout=0.01)
+    with pytest.raises(HardwareError, match="no READY line"):
+        RelayLink(RelayConfig(port="loop://", ready_timeout_s=0.2), port=port).open()
+
+
+def test_pressure_trigger_fires_once_above_the_running_baseline():
+    trig = PressureTrigger(threshold=15.0, tau=0.5)
+    t = np.arange(0, 3, 0.01)
+    drift = 100.0 + 3.0 * t  # slow drift must not fire
+    p = drift + np.where((t > 2.0) & (t < 2.1), 20.0, 0.0)
+    fired = [ti for ti, pi in zip(t, p, strict=True) if trig.update(ti, pi)]
+    assert fired == [pytest.approx(2.01, abs=0.011)]
+
+
+def test_mocap_mock_backend_pose_and_axis_mapping():
+    half = math.radians(30) / 2  # 30° nose-up about the mocap's -y (x forward, z up)
+    body = f"glider(1.5,0.2,-0.4,{math.cos(half)},0,{-math.sin(half)},0)"
+    client = MocapClient(
+        MocapConfig(system="mock", extra=(("rigid_bodies", body), ("frequency", "120")))
+    )
+    client.connect()
+    pose = client.next_pose()
+    assert (pose.x, pose.z) == pytest.approx((1.5, -0.4))
+    assert pose.theta == pytest.approx(math.radians(30))
+    assert client.next_pose().t > pose.t  # streaming at 120 Hz
+    assert client.close()
+    mapped = MocapClient(MocapConfig(forward_axis="-y", up_axis="+x"))
+    x, z, th = mapped.pose(np.array([1.0, -2.0, 3.0]), (1.0, 0.0, 0.0, 0.0))
+    assert (x, z) == (2.0, 1.0) and th == pytest.approx(math.atan2(1.0, 0.0))
+
+
+SILENT_SERVER = """
+import os, socket, sys, time
+from vpm_taichi.hardware import HardwareError, MocapClient, MocapConfig
+srv = socket.socket(); srv.bind(("127.0.0.1", 0)); srv.listen(1)  # accepts, never speaks
+host = f"127.0.0.1:{srv.getsockname()[1]}"
+t0 = time.monotonic()
+try:
+    MocapClient(MocapConfig(system="vicon", host=host, connect_timeout_s=0.5)).connect()
+    print("connected?")
+except HardwareError as err:
+    print(err, round(time.monotonic() - t0, 2))
+sys.stdout.flush()
+os._exit(0)  # the SDK's reader thread is still blocked in C++
+"""
+
+
+def test_mocap_connect_times_out_on_a_silent_server():
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-c", SILENT_SERVER], capture_output=True, text=True, timeout=30
+    )
+    assert out.returncode == 0, out.stderr
+    msg, took = out.stdout.strip().rsplit(" ", 1)
+    assert msg.startswith("mocap vicon at 127.0.0.1:") and "no frame" in msg
+    assert 0.4 < float(took) < 2.0

@@ -1,0 +1,304 @@
+"""The hardware chain: motion capture in, the serial relay out (PPM to the transmitter's trainer
+port), and the pressure sensor that detects the vortex ring.
+
+Every failure a user can cause or meet on the bench raises `HardwareError` with a one-line
+message: no such serial port, no READY line, a port unplugged mid-flight, a mocap server that
+does not answer within the connect timeout, a rigid body that is not streamed.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import serial
+
+from .protocol import PRESSURE, READY_PREFIX, Frame, FrameDecoder, encode_channels
+
+
+class HardwareError(RuntimeError):
+    """A hardware problem; str() is the one-line message for the user."""
+
+
+@dataclass(frozen=True)
+class ElevatorCalibration:
+    """Pulse width for an elevator angle: µs = neutral + sign · φ · us_per_rad, clamped."""
+
+    neutral_us: int = 1500
+    us_per_rad: float = 500.0 / 0.9473  # full down at φ_min
+    reverse: bool = False
+    min_us: int = 1000
+    max_us: int = 2000
+
+    def pulse(self, phi: float) -> int:
+        sign = -1.0 if self.reverse else 1.0
+        us = self.neutral_us + sign * phi * self.us_per_rad
+        return int(round(min(max(us, self.min_us), self.max_us)))
+
+    def angle(self, pulse_us: int) -> float:
+        sign = -1.0 if self.reverse else 1.0
+        return sign * (pulse_us - self.neutral_us) / self.us_per_rad
+
+
+@dataclass(frozen=True)
+class RelayConfig:
+    port: str = "/dev/ttyUSB0"  # a device path or any pyserial URL (loop://, a pty path)
+    baud: int = 115200
+    channels: int = 8
+    elevator_channel: int = 2  # 1-based; 2 on Futaba radios
+    neutral_us: int = 1500
+    ready_timeout_s: float = 3.0  # opening the port resets the Nano (DTR)
+    calibration: ElevatorCalibration = ElevatorCalibration()
+
+
+class RelayLink:
+    """The PC side of the relay: CHANNELS frames out, PRESSURE/STATUS frames in."""
+
+    def __init__(self, config: RelayConfig, port: serial.SerialBase | None = None) -> None:
+        self.config = config
+        self.port = port
+        self.decoder = FrameDecoder()
+        self.seq = 0
+        self.sent = 0
+        self.last_pulses: list[int] = [config.neutral_us] * config.channels
+        self._pending: list[Frame] = []
+
+    def open(self) -> None:
+        """Open the port and wait for the relay's READY line."""
+        cfg = self.config
+        if self.port is None:
+            try:
+                self.port = serial.serial_for_url(cfg.port, baudrate=cfg.baud, timeout=0.05)
+            except (serial.SerialException, ValueError, OSError) as err:
+                raise HardwareError(f"serial port {cfg.port}: cannot open ({_why(err)})") from None
+        deadline = time.monotonic() + cfg.ready_timeout_s
+        pending = b""
+        while time.monotonic() < deadline:
+            pending += self._read(256)
+            if READY_PREFIX in pending:
+                rest = pending[pending.index(READY_PREFIX) :]
+                if b"\n" in rest:
+                    self._pending = self.decoder.feed(rest[rest.index(b"\n") + 1 :])
+                    return
+            time.sleep(0.005)
+        raise HardwareError(
+            f"serial port {cfg.port}: no READY line from the relay within {cfg.ready_timeout_s} s"
+        )
+
+    def send_pulses(self, pulses: list[int]) -> None:
+        data = encode_channels(pulses, self.seq)
+        self.seq = (self.seq + 1) & 0xFF
+        try:
+            self.port.write(data)
+        except (serial.SerialException, OSError) as err:
+            raise HardwareError(f"serial port {self.config.port}: lost ({_why(err)})") from None
+        self.sent += 1
+        self.last_pulses = list(pulses)
+
+    def send_elevator(self, phi: float) -> int:
+        """Command elevator angle φ [rad]; the other channels stay neutral. Returns the µs."""
+        pulses = [self.config.neutral_us] * self.config.channels
+        us = self.config.calibration.pulse(phi)
+        pulses[self.config.elevator_channel - 1] = us
+        self.send_pulses(pulses)
+        return us
+
+    def poll(self) -> list[Frame]:
+        """Frames received since the last poll (non-blocking)."""
+        frames, self._pending = self._pending, []
+        return frames + self.decoder.feed(self._read(4096))
+
+    def pressures(self) -> list[float]:
+        return [f.pressure() for f in self.poll() if f.kind == PRESSURE]
+
+    def close(self) -> None:
+        """Neutral first (best effort: a lost port cannot take it), then close."""
+        if self.port is None:
+            return
+        try:
+            self.send_pulses([self.config.neutral_us] * self.config.channels)
+            self.port.flush()
+        except (HardwareError, serial.SerialException, OSError):
+            pass
+        try:
+            self.port.close()
+        except (serial.SerialException, OSError):
+            pass
+
+    def _read(self, n: int) -> bytes:
+        try:
+            waiting = self.port.in_waiting
+            return self.port.read(min(max(waiting, 1), n)) if waiting else b""
+        except (serial.SerialException, OSError) as err:
+            raise HardwareError(f"serial port {self.config.port}: lost ({_why(err)})") from None
+
+
+class PressureTrigger:
+    """Fires once when the pressure rises `threshold` [Pa] over a running baseline.
+
+    The baseline is an exponential average with time constant `tau` [s], frozen once fired.
+    """
+
+    def __init__(self, threshold: float = 15.0, tau: float = 1.0, warmup: int = 10) -> None:
+        self.threshold, self.tau, self.warmup = threshold, tau, warmup
+        self.baseline: float | None = None
+        self.count = 0
+        self.fired_at: float | None = None
+        self._last_t: float | None = None
+
+    def update(self, t: float, pascal: float) -> bool:
+        """Feed a reading at time t [s]; True on the reading that fires."""
+        if self.fired_at is not None:
+            return False
+        if self.baseline is None:
+            self.baseline, self._last_t = pascal, t
+        self.count += 1
+        if self.count > self.warmup and pascal - self.baseline > self.threshold:
+            self.fired_at = t
+            return True
+        a = 1.0 - math.exp(-max(t - self._last_t, 0.0) / self.tau)
+        self.baseline += a * (pascal - self.baseline)
+        self._last_t = t
+        return False
+
+
+@dataclass(frozen=True)
+class MocapConfig:
+    system: str = "vicon"  # vicon | optitrack | qualisys | vrpn | mock
+    host: str = "192.168.1.10"
+    rigid_body: str = "glider"
+    forward_axis: str = "+x"  # mocap axis along the flight direction x
+    up_axis: str = "+z"  # mocap axis along z (up)
+    body_forward_axis: str = "+x"  # body axis along the glider's nose
+    connect_timeout_s: float = 3.0
+    extra: tuple[tuple[str, str], ...] = ()  # more motioncapture connect arguments
+
+
+def _axis(spec: str) -> np.ndarray:
+    sign = -1.0 if spec.startswith("-") else 1.0
+    v = np.zeros(3)
+    v["xyz".index(spec[-1])] = sign
+    return v
+
+
+def quaternion_matrix(w: float, x: float, y: float, z: float) -> np.ndarray:
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+@dataclass
+class Pose:
+    """Planar pose (x, z, θ) stamped on arrival with a monotonic clock [s]."""
+
+    t: float
+    x: float
+    z: float
+    theta: float
+
+
+class MocapClient:
+    """Rigid-body poses from a `motioncapture` backend, mapped to the plane of motion.
+
+    A reader thread blocks in `waitForNextFrame` (which releases the GIL and can wait forever
+    when nothing streams) and queues stamped poses; `next_pose` waits with a timeout.
+    """
+
+    def __init__(self, config: MocapConfig) -> None:
+        self.config = config
+        self.fwd, self.up = _axis(config.forward_axis), _axis(config.up_axis)
+        self.body_fwd = _axis(config.body_forward_axis)
+        self.mc = None
+        self._queue: queue.Queue[Pose] = queue.Queue(maxsize=64)
+        self._stop = threading.Event()
+        self.where = f"mocap {config.system} at {config.host}"
+
+    def connect(self) -> None:
+        """Connect, start the reader and wait for the first frame, all within the timeout."""
+        import motioncapture
+
+        cfg = self.config
+        args = {"hostname": cfg.host, **dict(cfg.extra)}
+        box: dict = {}
+
+        def connect_worker():
+            try:
+                box["mc"] = motioncapture.connect(cfg.system, args)
+            except Exception as err:  # noqa: BLE001 - any backend error is the user's message
+                box["err"] = err
+
+        t0 = time.monotonic()
+        th = threading.Thread(target=connect_worker, daemon=True)
+        th.start()
+        th.join(cfg.connect_timeout_s)
+        if th.is_alive():
+            raise HardwareError(f"{self.where}: no answer within {cfg.connect_timeout_s} s")
+        if "err" in box:
+            raise HardwareError(f"{self.where}: cannot connect ({_why(box['err'])})")
+        self.mc = box["mc"]
+        self._thread = threading.Thread(target=self._reader, daemon=True)
+        self._thread.start()
+        left = max(cfg.connect_timeout_s - (time.monotonic() - t0), 0.0)
+        first = self.next_pose(timeout=left)
+        self._queue.put(first)
+
+    def _reader(self) -> None:
+        name = self.config.rigid_body
+        while not self._stop.is_set():
+            self.mc.waitForNextFrame()
+            t = time.monotonic()
+            bodies = self.mc.rigidBodies
+            if name not in bodies:
+                time.sleep(0.001)
+                continue
+            rb = bodies[name]
+            q = rb.rotation
+            x, z, th = self.pose(np.asarray(rb.position, float), (q.w, q.x, q.y, q.z))
+            if self._queue.full():
+                self._queue.get_nowait()
+            self._queue.put(Pose(t, x, z, th))
+
+    def pose(self, position: np.ndarray, rotation: tuple[float, float, float, float]) -> tuple:
+        """(x, z, θ) from a mocap position and (w, x, y, z) rotation."""
+        nose = quaternion_matrix(*rotation) @ self.body_fwd
+        return (
+            float(position @ self.fwd),
+            float(position @ self.up),
+            math.atan2(float(nose @ self.up), float(nose @ self.fwd)),
+        )
+
+    def next_pose(self, timeout: float = 0.1) -> Pose:
+        """The next stamped pose; HardwareError when none comes within `timeout` [s]."""
+        try:
+            return self._queue.get(timeout=timeout)
+        except queue.Empty:
+            raise HardwareError(
+                f"{self.where}: no frame of rigid body {self.config.rigid_body!r} "
+                f"within {timeout:.2f} s"
+            ) from None
+
+    @property
+    def reader_running(self) -> bool:
+        """True once a reader thread may be blocked inside the backend's C++ code: such a
+        process must leave by os._exit, or the backend's destructor aborts it."""
+        return self.mc is not None
+
+    def close(self, timeout: float = 0.5) -> bool:
+        """Stop the reader; True when it ended (a streaming backend returns each frame)."""
+        self._stop.set()
+        if getattr(self, "_thread", None) is None:
+            return True
+        self._thread.join(timeout)
+        return not self._thread.is_alive()
+
+
+def _why(err: BaseException) -> str:
+    return str(err).splitlines()[0] if str(err) else type(err).__name__
