@@ -455,5 +455,140 @@ def plan(
             fail(f"--json {json_path}: cannot write ({e.strerror or e})", 1)
 
 
+class ConditionChoice(str, Enum):
+    mission = "mission"
+    undisturbed = "undisturbed"
+    uncompensated = "uncompensated"
+    compensated = "compensated"
+    all = "all"
+
+
+@app.command()
+def fly(
+    mission: Annotated[str, typer.Option("--mission", "-m", help="Mission YAML.")] = "perch.yaml",
+    condition: Annotated[
+        ConditionChoice, typer.Option(help="Experiment condition (default: the mission's).")
+    ] = ConditionChoice.mission,
+    trials: Annotated[int, typer.Option(min=1, max=1000, help="Flights per condition.")] = 1,
+    seed: Annotated[int, typer.Option(help="First seed (SITL launch, noise, operator).")] = 0,
+    fast: Annotated[
+        bool, typer.Option("--fast/--realtime", help="Lock-step SITL instead of real time.")
+    ] = False,
+    plan_file: Annotated[Path | None, typer.Option("--plan", help="Pre-launch plan.")] = None,
+    out: Annotated[Path | None, typer.Option(help="Folder for logs and figures.")] = None,
+    json_path: Annotated[Path | None, typer.Option("--json", help="Write the results.")] = None,
+    characterize: Annotated[
+        bool, typer.Option(help="Characterize the ring at the sensor (SITL) and stop.")
+    ] = False,
+    threads: Annotated[int | None, typer.Option(min=1, help="Planner CPU threads.")] = 1,
+) -> None:
+    """Fly the perch with the real-time NMPC: the simulated glider, or the real one."""
+    m = _load(mission, {})
+    from vpm_taichi import runtime
+
+    runtime.init("cpu", "f32", None if fast else 1)
+    from vpm_taichi import figures, flight, recording, scenarios
+
+    if characterize:
+        from vpm_taichi.sitl import characterize_ring
+
+        try:
+            ch = characterize_ring(m, shots=max(trials, 5), seed=seed)
+        except ValueError as err:
+            fail(str(err))
+        typer.echo(
+            "ring centre relative to the sensor at the trigger: "
+            f"offset_from_sensor: [{ch['offset_from_sensor'][0]:.4f}, "
+            f"{ch['offset_from_sensor'][1]:.4f}] (std {ch['std'][1]:.4f} m over "
+            f"{ch['shots']} shots) — put it in the mission's disturbance section"
+        )
+        return
+    if m.backend == "hardware" and (trials > 1 or condition is ConditionChoice.all):
+        fail("--trials and --condition all are for backend: sim; fly hardware one trial a run")
+    conds = (
+        list(flight.CONDITIONS)
+        if condition is ConditionChoice.all
+        else [m.condition if condition is ConditionChoice.mission else condition.value]
+    )
+    if any(c != "undisturbed" for c in conds) and m.disturbance is None:
+        fail(f"condition {conds[-1]}: mission {mission} has no disturbance section")
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    out_dir = out or LOG_DIR / f"fly-{stamp}"
+    sim = scenarios.simulator_for(m)
+    from vpm_taichi import perching
+
+    if plan_file is not None:
+        try:
+            plan0 = perching.Plan.load(plan_file)
+        except (OSError, KeyError, ValueError) as err:
+            fail(f"--plan {plan_file}: not a readable plan file ({err})")
+    else:
+        typer.echo("planning the perch before launch ...", err=True)
+        plan0 = flight.offline_plan(m, perching.PerchPlanner(sim, perching.settings_from(m)))
+    results: dict[str, list] = {c: [] for c in conds}
+    failure = None
+    for c in conds:
+        for i in range(trials):
+            log = flight.fly(m, condition=c, seed=seed + i, fast=fast, plan=plan0, threads=threads)
+            results[c].append(log)
+            path = out_dir / f"{c}-{i:02d}.rrd"
+            try:
+                rec = recording.open_recording(path, blueprint=recording.flight_blueprint())
+                recording.log_flight(rec, log, sim.glider, sim.layout)
+                recording.close_recording(rec)
+            except OSError as err:
+                fail(f"--out {out_dir}: cannot write ({err.strerror or err})", 1)
+            rs, ls = log.replan_stats(), log.loop_stats()
+            extra = f", loop {ls['rate_hz']:.0f} Hz ± {ls['jitter_ms_std']:.1f} ms" if ls else ""
+            trig = f"{log.trigger_t:.3f} s" if log.trigger_t is not None else "-"
+            typer.echo(
+                f"{c:>13} trial {i:2d} (seed {seed + i}): final error "
+                f"{100 * log.final_error:6.1f} cm; trigger {trig}; replans "
+                f"{rs['answered']}/{rs['requested']}, late {rs['late']}{extra}; log {path}"
+            )
+            if log.aborted:
+                failure = log
+                break
+        if failure:
+            break
+    summary = {"mission": mission, "fast": fast, "trials": trials, "conditions": {}}
+    typer.echo("condition       median   mean    std [cm]   late replans")
+    for c, logs in results.items():
+        e = 100 * np.array([f.final_error for f in logs])
+        late = [f.replan_stats()["late_share"] for f in logs]
+        typer.echo(
+            f"{c:>13}  {np.median(e):6.1f} {e.mean():6.1f} {e.std():6.1f}     "
+            f"{100 * np.mean(late):.0f}%"
+        )
+        summary["conditions"][c] = {
+            "final_error_m": [f.final_error for f in logs],
+            "median_m": float(np.median(e) / 100),
+            "trigger_s": [f.trigger_t for f in logs],
+            "ring_fired_s": [f.ring_fired_t for f in logs],
+            "replans": [f.replan_stats() for f in logs],
+            "loop": [f.loop_stats() for f in logs],
+            "aborted": [f.aborted for f in logs],
+        }
+    if not failure:
+        target = np.asarray(m.planner.target_state)
+        figs = figures.experiment_figures(results, target, out_dir, "summary")
+        summary["figures"] = [str(p) for p in figs]
+        typer.echo("figures: " + ", ".join(str(p) for p in figs))
+    typer.echo(f"logs: {out_dir}  (open one with: rerun {out_dir}/<condition>-00.rrd)")
+    if json_path is not None:
+        try:
+            json_path.parent.mkdir(parents=True, exist_ok=True)
+            json_path.write_text(json.dumps(summary, indent=2))
+        except OSError as err:
+            fail(f"--json {json_path}: cannot write ({err.strerror or err})", 1)
+    if failure:
+        typer.echo(f"error: flight aborted: {failure.aborted}", err=True)
+        if failure.hardware_reader:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(1)  # the mocap SDK's thread would abort the interpreter at exit
+        raise typer.Exit(1)
+
+
 if __name__ == "__main__":
     app()

@@ -134,7 +134,7 @@ def _pair_speed(sim: Simulator, gamma=None, speed=None, d=0.28, steps=200):
     if speed is not None:
         gamma = sim.inject_disturbance(state, (100.0, 0.0), math.pi / 2, d, speed)
     else:
-        state.inject_pair((100.0, 0.0), math.pi / 2, d, gamma)
+        state.inject_pair((100.0, 0.0), math.pi / 2, d, gamma, sim.layout.core_radius)
 
     def midpoint():
         return np.array([state.disturbance_x[0, :2].mean(), state.disturbance_z[0, :2].mean()])
@@ -180,7 +180,7 @@ def test_kelvin_holds_every_step_with_decay_merging_and_disturbance():
     sim = Simulator(GLIDER, VPMParams(decay_rate=0.5, max_wake=20), 0.01)
     x0, u = _perch_inputs(4, 100)
     state = sim.initial_state(x0)
-    state.inject_pair((2.0, -0.6), math.pi / 2, 0.28, 3.0)
+    state.inject_pair((2.0, -0.6), math.pi / 2, 0.28, 3.0, 0.03)
     res = sim.rollout(state, u)
     assert res.shed.any() and not res.shed.all()  # both shedding modes were exercised
     assert state.wake_count.max() == 20  # merging was active
@@ -210,7 +210,7 @@ def _sparse_wake_state(sim: Simulator, n: int, rng):
     state.wake_gamma[0, :n] = rng.uniform(-1e-3, 1e-3, n)
     state.wake_gamma[0, :n] -= state.wake_gamma[0, :n].mean()  # Kelvin: no bound Γ yet
     state.wake_count[0] = n
-    state.inject_pair((-100.0, 0.0), math.pi / 2, 0.28, 2.0)
+    state.inject_pair((-100.0, 0.0), math.pi / 2, 0.28, 2.0, 0.03)
     return state
 
 
@@ -242,7 +242,7 @@ def test_disturbance_is_never_merged_over_a_long_flight():
     sim = Simulator(GLIDER, VPMParams(max_wake=8), 0.01)
     x0, u = _perch_inputs(1, 80)
     state = sim.initial_state(x0)
-    state.inject_pair((30.0, 0.0), math.pi / 2, 0.28, 2.0)
+    state.inject_pair((30.0, 0.0), math.pi / 2, 0.28, 2.0, 0.03)
     res = sim.rollout(state, u, record_wake=True)
     assert res.wake.count.max() == 8
     assert state.disturbance_active[0, 0] == 1

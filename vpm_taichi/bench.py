@@ -94,11 +94,12 @@ def pair_ceiling(batch: int = 256, sources: int = 64, steps: int = 80, repeats: 
     from .runtime import runtime_dtype, runtime_is_cpu
 
     rng = np.random.default_rng(0)
-    vort = rng.normal(size=(batch, 3, sources)).astype(runtime_dtype())
+    vort = rng.normal(size=(batch, 4, sources)).astype(runtime_dtype())
+    vort[:, 3] = 1e-8
     vel = np.zeros((batch, 2, sources), vort.dtype)
     pad = CPU_TASK_PAD if runtime_is_cpu() else 1
-    pair_gather(vort, vel, 1, 1e-8, pad)
-    ts = _time(lambda: pair_gather(vort, vel, steps, 1e-8, pad), repeats)
+    pair_gather(vort, vel, 1, pad)
+    ts = _time(lambda: pair_gather(vort, vel, steps, pad), repeats)
     return batch * steps * sources * sources / statistics.median(ts)
 
 

@@ -12,10 +12,9 @@ from .rollout_kernels import free_velocity
 
 @ti.kernel
 def pair_gather(
-    vort: ti.types.ndarray(),  # (B, 3, N) sources x, z, Γ
+    vort: ti.types.ndarray(),  # (B, 4, N) sources x, z, Γ, r_c⁴
     vel: ti.types.ndarray(),  # (B, 2, N) out
     steps: ti.i32,
-    rc4: float,
     task_pad: ti.template(),
 ):
     n_inst = vort.shape[0]
@@ -25,6 +24,6 @@ def pair_gather(
             b = k // task_pad
             for _ in range(steps):
                 for i in range(n):
-                    v = free_velocity(b, vort[b, 0, i], vort[b, 1, i], vort, n, rc4)
+                    v = free_velocity(b, vort[b, 0, i], vort[b, 1, i], vort, n)
                     vel[b, 0, i] = v[0]
                     vel[b, 1, i] = v[1]

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -36,3 +37,56 @@ def sweep_figure(sweep, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+CONDITION_COLORS = {
+    "undisturbed": "tab:green",
+    "uncompensated": "tab:blue",
+    "compensated": "tab:red",
+}
+
+
+def experiment_figures(results: dict, target, out_dir: Path, stem: str) -> list[Path]:
+    """The paper's figures: final error box plot, all trajectories by condition, and the
+    sensor interaction times. results: condition → list of FlightLog."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    conds = [c for c in CONDITION_COLORS if c in results]
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    ax.boxplot([[100 * f.final_error for f in results[c]] for c in conds], tick_labels=conds)
+    ax.set_ylabel("final position error [cm]")
+    ax.set_title("Final position error per condition")
+    paths.append(out_dir / f"{stem}-final-error.png")
+    fig.tight_layout()
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    for c in conds:
+        for i, f in enumerate(results[c]):
+            tr = np.asarray(f.truth or f.estimate)
+            ax.plot(
+                tr[:, 0], tr[:, 1], color=CONDITION_COLORS[c], lw=0.8, label=c if i == 0 else None
+            )
+    ax.plot(target[0], target[1], "k*", ms=10, label="perch")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("z [m]")
+    ax.set_aspect("equal")
+    ax.legend(fontsize=8)
+    ax.set_title("Trajectories of all trials")
+    paths.append(out_dir / f"{stem}-trajectories.png")
+    fig.tight_layout()
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(5.5, 3.5))
+    for j, c in enumerate(c for c in conds if c != "undisturbed"):
+        times = [f.trigger_t for f in results[c] if f.trigger_t is not None]
+        ax.plot(times, np.full(len(times), j), "o", color=CONDITION_COLORS[c], label=c)
+    ax.set_yticks(range(len([c for c in conds if c != "undisturbed"])))
+    ax.set_yticklabels([c for c in conds if c != "undisturbed"])
+    ax.set_xlabel("pressure trigger time after launch [s]")
+    ax.set_title("Vortex–sensor interaction times")
+    paths.append(out_dir / f"{stem}-interaction-times.png")
+    fig.tight_layout()
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+    return paths

@@ -107,13 +107,19 @@ class RelayLink:
         self.send_pulses(pulses)
         return us
 
-    def poll(self) -> list[Frame]:
-        """Frames received since the last poll (non-blocking)."""
+    def poll(self, wait_for: int = 0, timeout: float = 0.05) -> list[Frame]:
+        """Frames received since the last poll; waits up to `timeout` for `wait_for` frames
+        (lock-step simulation: a pty hands bytes over asynchronously)."""
         frames, self._pending = self._pending, []
-        return frames + self.decoder.feed(self._read(4096))
+        deadline = time.monotonic() + timeout
+        while True:
+            frames += self.decoder.feed(self._read(4096))
+            if len(frames) >= wait_for or time.monotonic() > deadline:
+                return frames
+            time.sleep(0.0002)
 
-    def pressures(self) -> list[float]:
-        return [f.pressure() for f in self.poll() if f.kind == PRESSURE]
+    def pressures(self, wait_for: int = 0) -> list[float]:
+        return [f.pressure() for f in self.poll(wait_for) if f.kind == PRESSURE]
 
     def close(self) -> None:
         """Neutral first (best effort: a lost port cannot take it), then close."""

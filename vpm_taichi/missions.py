@@ -108,13 +108,20 @@ class SimulationSection(_Strict):
 
 class DisturbanceSection(_Strict):
     """A vortex ring, planarized to a counter-rotating pair (paper §V): speed and separation
-    from the offline characterization; where it is and when it is injected."""
+    from the offline characterization; where it is and when it is injected (`vpm simulate`,
+    `vpm plan`; in `vpm fly` the simulated operator fires it at inject_time ± jitter).
+    The pressure sensor sits in its path; on a trigger the controller injects the pair at
+    sensor_position + offset_from_sensor (the characterization)."""
 
     speed: Annotated[float, Field(gt=0, le=50)] = 7.5
     separation: Annotated[float, Field(gt=0, le=5)] = 0.28
-    center: tuple[float, float] = (2.5, -1.0)
+    core_radius: Annotated[float, Field(gt=0, le=1)] = 0.03  # a ring's core: ~10% of d
+    center: tuple[float, float] = (2.5, -2.5)
     direction_deg: float = 90.0
-    inject_time: Annotated[float, Field(ge=0)] = 0.3
+    inject_time: Annotated[float, Field(ge=0)] = 0.05
+    sensor_position: tuple[float, float] = (2.5, -2.0)
+    sensor_facing_deg: float = -90.0  # the sensor's outward normal (here: facing down)
+    offset_from_sensor: tuple[float, float] = (0.0, -0.225)  # `vpm fly --characterize`
 
 
 State7 = tuple[float, float, float, float, float, float, float]
@@ -156,6 +163,63 @@ class PolicySection(_Strict):
     fd_eps: tuple[float, float, float, float, float, float] = (1e-3, 1e-3, 1e-2, 1e-2, 1e-2, 1e-2)
 
 
+class ControllerSection(_Strict):
+    """The NMPC (paper §IV-C) and its estimator and safety limits."""
+
+    rate_hz: Annotated[float, Field(ge=10, le=1000)] = 120.0
+    replan_hz: Annotated[float, Field(gt=0, le=100)] = 10.0
+    planning_latency_s: Annotated[float, Field(gt=0, le=1)] = 0.1
+    replan_iterations: Annotated[int, Field(ge=1, le=100)] = 3
+    launch_speed: Annotated[float, Field(gt=0, le=30)] = 3.0
+    safety_box: tuple[float, float, float, float] = (-1.0, 6.0, -2.0, 2.0)
+    stale_mocap_s: Annotated[float, Field(gt=0, le=1)] = 0.05
+    estimator_discount: Annotated[float, Field(gt=0, lt=1)] = 0.5  # α-β-γ filter θ
+    link_latency_s: Annotated[float, Field(ge=0, le=0.5)] = 0.03
+    trigger_threshold_pa: Annotated[float, Field(gt=0)] = 15.0
+    trigger_baseline_tau_s: Annotated[float, Field(gt=0)] = 1.0
+
+
+class MocapSection(_Strict):
+    system: Literal["vicon", "optitrack", "qualisys", "vrpn", "mock"] = "vicon"
+    host: str = "192.168.1.10"
+    rigid_body: str = "glider"
+    forward_axis: Literal["+x", "-x", "+y", "-y", "+z", "-z"] = "+x"
+    up_axis: Literal["+x", "-x", "+y", "-y", "+z", "-z"] = "+z"
+    body_forward_axis: Literal["+x", "-x", "+y", "-y", "+z", "-z"] = "+x"
+    connect_timeout_s: Annotated[float, Field(gt=0, le=60)] = 3.0
+
+
+class RelaySection(_Strict):
+    port: str = "/dev/ttyUSB0"
+    baud: Annotated[int, Field(ge=1200, le=2_000_000)] = 115200
+    channels: Annotated[int, Field(ge=1, le=8)] = 8
+    elevator_channel: Annotated[int, Field(ge=1, le=8)] = 2
+    neutral_us: Annotated[int, Field(ge=1000, le=2000)] = 1500
+    us_per_rad: Annotated[float, Field(gt=0)] = 527.8
+    reverse: bool = False
+    min_us: Annotated[int, Field(ge=500, le=2500)] = 1000
+    max_us: Annotated[int, Field(ge=500, le=2500)] = 2000
+    ready_timeout_s: Annotated[float, Field(gt=0, le=30)] = 3.0
+
+
+class HardwareSection(_Strict):
+    mocap: MocapSection = MocapSection()
+    relay: RelaySection = RelaySection()
+
+
+class SitlSection(_Strict):
+    """The simulated world of `backend: sim`."""
+
+    truth_dt: Annotated[float, Field(gt=0, le=0.1)] = 0.005
+    launch_std: Weights7 = (0.02, 0.02, 0.02, 0.0, 0.15, 0.1, 0.1)
+    mocap_noise_m: Annotated[float, Field(ge=0)] = 5e-4
+    mocap_noise_rad: Annotated[float, Field(ge=0)] = 3e-3
+    mocap_latency_s: Annotated[float, Field(ge=0, le=0.5)] = 0.008
+    link_latency_s: Annotated[float, Field(ge=0, le=0.5)] = 0.03
+    operator_jitter_s: Annotated[float, Field(ge=0, le=1)] = 0.05
+    pressure_noise_pa: Annotated[float, Field(ge=0)] = 1.0
+
+
 class Mission(_Strict):
     """A whole mission file."""
 
@@ -166,6 +230,11 @@ class Mission(_Strict):
     disturbance: DisturbanceSection | None = None
     planner: PlannerSection = PlannerSection()
     policy: PolicySection = PolicySection()
+    backend: Literal["sim", "hardware"] = "sim"
+    condition: Literal["undisturbed", "uncompensated", "compensated"] = "undisturbed"
+    controller: ControllerSection = ControllerSection()
+    hardware: HardwareSection = HardwareSection()
+    sitl: SitlSection = SitlSection()
 
 
 def _location(loc: tuple) -> str:

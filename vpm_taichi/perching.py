@@ -30,6 +30,7 @@ class RingEvent:
     direction: float  # rad
     separation: float  # m
     speed: float  # m/s
+    core_radius: float | None = None  # m; None: the wake's
 
 
 @dataclass(frozen=True)
@@ -139,7 +140,9 @@ class PerchPlanner:
         if cut is None:
             return self.sim.rollout(state, u, feedback=feedback)
         first = self.sim.rollout(state, u[:, :cut], feedback=feedback) if cut > 0 else None
-        self.sim.inject_disturbance(state, ring.center, ring.direction, ring.separation, ring.speed)
+        self.sim.inject_disturbance(
+            state, ring.center, ring.direction, ring.separation, ring.speed, ring.core_radius
+        )
         fb = None if feedback is None else feedback.shifted(cut)
         second = self.sim.rollout(state, u[:, cut:], feedback=fb)
         return second if first is None else concat([first, second])
@@ -216,7 +219,12 @@ class PerchPlanner:
         for k in range(len(u_nom)):
             if ring is not None and ring.step == k:
                 self.sim.inject_disturbance(
-                    state, ring.center, ring.direction, ring.separation, ring.speed
+                    state,
+                    ring.center,
+                    ring.direction,
+                    ring.separation,
+                    ring.speed,
+                    ring.core_radius,
                 )
             states.append(state.copy())
             self.sim.rollout(state, u_nom[None, k : k + 1])
@@ -372,6 +380,7 @@ def ring_from(disturbance, dt: float, start_time: float = 0.0) -> RingEvent | No
         direction=math.radians(disturbance.direction_deg),
         separation=disturbance.separation,
         speed=disturbance.speed,
+        core_radius=disturbance.core_radius,
     )
 
 

@@ -73,6 +73,8 @@ class MPPI:
         samples = np.clip(mean[None, :] + noise, self.u_min, self.u_max)
         costs = np.asarray(cost_fn(samples), float)
         costs = np.where(np.isfinite(costs), costs, np.inf)
+        if not np.isfinite(costs.min()):  # every rollout diverged: keep the mean
+            return mean.copy(), MPPIIteration(samples, costs, np.eye(k)[0])
         w = np.exp(-(costs - costs.min()) / self.config.temperature)
         w /= w.sum()
         return w @ samples, MPPIIteration(samples, costs, w)

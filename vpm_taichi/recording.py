@@ -37,12 +37,14 @@ SERIES = {
 }
 
 
-def open_recording(path: Path, application_id: str = "vpm") -> rr.RecordingStream:
-    """A recording that streams to `path` (.rrd) with the default blueprint."""
+def open_recording(
+    path: Path, application_id: str = "vpm", blueprint: rrb.Blueprint | None = None
+) -> rr.RecordingStream:
+    """A recording that streams to `path` (.rrd) with a default blueprint."""
     rec = rr.RecordingStream(application_id)
     rec.set_log_time_enabled(False)  # reproducible files
     path.parent.mkdir(parents=True, exist_ok=True)
-    rec.save(path, default_blueprint=blueprint())
+    rec.save(path, default_blueprint=blueprint or simulate_blueprint())
     rec.log(SCENE, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     return rec
 
@@ -52,7 +54,7 @@ def close_recording(rec: rr.RecordingStream) -> None:
     rec.disconnect()
 
 
-def blueprint() -> rrb.Blueprint:
+def simulate_blueprint() -> rrb.Blueprint:
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial3DView(origin=SCENE, name="flow"),
@@ -269,3 +271,133 @@ def log_sweep(rec: rr.RecordingStream, sweep) -> None:
             path = f"{PLOTS}/sweep/{what}/{key}"
             rec.log(path, rr.SeriesLines(names=name, colors=[col]), static=True)
             rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=values))
+
+
+def flight_blueprint() -> rrb.Blueprint:
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(origin=SCENE, name="flight"),
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin=f"{PLOTS}/state", name="state vs reference"),
+                rrb.TimeSeriesView(origin=f"{PLOTS}/elevator", name="elevator"),
+                rrb.TimeSeriesView(origin=f"{PLOTS}/replan", name="replans"),
+                rrb.TimeSeriesView(origin=f"{PLOTS}/pressure", name="pressure, trigger"),
+            ),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
+def log_flight(rec: rr.RecordingStream, flight, glider: GliderParams, layout: PlateLayout) -> None:
+    """One `vpm fly` flight: the glider (truth in SITL, else the estimate), the estimate, the
+    controller's vortex model, every replan's trajectory and projection, state against
+    reference, elevator, replan latency, the pressure signal and the trigger."""
+    t = np.asarray(flight.t)
+    if len(t) == 0:
+        return
+    est = np.asarray(flight.estimate)
+    flown = np.asarray(flight.truth) if flight.truth else est
+    idx = _time_columns(t)
+    for name, seg in surfaces(flown, glider, layout).items():
+        rec.send_columns(
+            f"{SCENE}/glider/{name}",
+            indexes=idx,
+            columns=rr.LineStrips3D.columns(strips=list(_xyz(seg))).partition([1] * len(t)),
+        )
+    rec.log(
+        f"{SCENE}/path/flown",
+        rr.LineStrips3D([_xyz(flown[:, [X, Z]])], colors=[(0, 0, 0)]),
+        static=True,
+    )
+    rec.log(
+        f"{SCENE}/path/estimate",
+        rr.LineStrips3D([_xyz(est[:, [X, Z]])], colors=[(240, 150, 0)]),
+        static=True,
+    )
+    tgt = flight.target
+    rec.log(
+        f"{SCENE}/perch",
+        rr.Points3D([[tgt[X], 0, tgt[Z]]], radii=0.03, colors=[(0, 160, 0)]),
+        static=True,
+    )
+    if flight.wake:
+        wt = np.array([w[0] for w in flight.wake])
+        counts, pos, cols, radii = [], [], [], []
+        for _, v, active in flight.wake:
+            n_dist = 2 * len(active)
+            keep = np.ones(v.shape[1], bool)
+            keep[:n_dist] = np.repeat(active != 0, 2)
+            xs, zs, gs = v[0, keep], v[1, keep], v[2, keep]
+            is_dist = np.arange(v.shape[1])[keep] < n_dist
+            counts.append(keep.sum())
+            pos.append(np.stack([xs, zs], -1))
+            cols.append(
+                np.where(
+                    is_dist[:, None],
+                    np.where(gs[:, None] > 0, DIST_CCW, DIST_CW),
+                    np.where(gs[:, None] > 0, CCW, CW),
+                )
+            )
+            radii.append(np.where(is_dist, 0.015, 0.004))
+        rec.send_columns(
+            f"{SCENE}/model_wake",
+            indexes=_time_columns(wt),
+            columns=rr.Points3D.columns(
+                positions=_xyz(np.concatenate(pos)),
+                colors=np.concatenate(cols).astype(np.uint8),
+                radii=np.concatenate(radii),
+            ).partition(counts),
+        )
+    for r in flight.replans:
+        if r.nominal is None:
+            continue
+        rec.set_time("time", duration=r.t_reply)
+        color = (200, 200, 200) if r.late else (30, 120, 220)
+        rec.log(
+            f"{SCENE}/replans/{r.id:03d}",
+            rr.LineStrips3D([_xyz(r.nominal[:, [X, Z]])], colors=[color], radii=0.002),
+        )
+        rec.log(
+            f"{SCENE}/projected/{r.id:03d}",
+            rr.Points3D([_xyz(r.projected[-1, [X, Z]])], colors=[(220, 30, 30)], radii=0.01),
+        )
+    ref = np.asarray(flight.reference)
+    names = ["x", "z", "theta", "phi", "x_dot", "z_dot", "theta_dot"]
+    for i, name in enumerate(names):
+        for kind, series in (("estimate", est[:, i]), ("reference", ref[:, i])):
+            path = f"{PLOTS}/state/{name}/{kind}"
+            rec.log(path, rr.SeriesLines(names=f"{name} {kind}"), static=True)
+            rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=series))
+        if flight.truth:
+            path = f"{PLOTS}/state/{name}/truth"
+            rec.log(path, rr.SeriesLines(names=f"{name} truth"), static=True)
+            rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=flown[:, i]))
+    for name, series in (("command_deg", np.degrees(flight.phi_cmd)), ("rate_cmd", flight.u)):
+        rec.log(f"{PLOTS}/elevator/{name}", rr.SeriesLines(names=name), static=True)
+        rec.send_columns(
+            f"{PLOTS}/elevator/{name}",
+            indexes=idx,
+            columns=rr.Scalars.columns(scalars=np.asarray(series, float)),
+        )
+    done = [r for r in flight.replans if r.compute_s is not None]
+    if done:
+        rec.log(
+            f"{PLOTS}/replan/compute_ms", rr.SeriesPoints(names="replan compute [ms]"), static=True
+        )
+        rec.send_columns(
+            f"{PLOTS}/replan/compute_ms",
+            indexes=_time_columns(np.array([r.t_request for r in done])),
+            columns=rr.Scalars.columns(scalars=np.array([1e3 * r.compute_s for r in done])),
+        )
+    if flight.pressure:
+        pt, pp = np.array(flight.pressure).T
+        rec.log(f"{PLOTS}/pressure/pa", rr.SeriesLines(names="pressure [Pa]"), static=True)
+        rec.send_columns(
+            f"{PLOTS}/pressure/pa",
+            indexes=_time_columns(pt),
+            columns=rr.Scalars.columns(scalars=pp),
+        )
+    if flight.trigger_t is not None:
+        rec.set_time("time", duration=flight.trigger_t)
+        rec.log(f"{PLOTS}/pressure/trigger", rr.TextLog("pressure trigger: ring injected"))

@@ -26,11 +26,12 @@ def cross2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 
 
-def free_velocity(points: np.ndarray, vort: np.ndarray, rc4: float) -> np.ndarray:
-    """Velocity (B, N, 2) at points (B, N, 2) of all free vortices vort (B, 3, P), regularized."""
+def free_velocity(points: np.ndarray, vort: np.ndarray) -> np.ndarray:
+    """Velocity (B, N, 2) at points (B, N, 2) of all free vortices vort (B, 4, P) (rows x, z,
+    Γ, r_c⁴), regularized."""
     d = points[:, :, None, :] - np.moveaxis(vort[:, :2], 1, 2)[:, None, :, :]
     r2 = (d * d).sum(-1)
-    f = vort[:, None, 2, :] / np.sqrt(rc4 + r2 * r2)
+    f = vort[:, None, 2, :] / np.sqrt(vort[:, None, 3, :] + r2 * r2)
     return (f[..., None] * rot90(d)).sum(2) * INV_2PI
 
 
@@ -112,7 +113,7 @@ def rollout(
     w0 = 2 * n_pairs
     slot = np.arange(state.vortices.shape[2])
     rows = np.arange(n)
-    rc4, floor2 = lay.core_radius**4, lay.core_radius**2
+    floor2 = lay.core_radius**2
     decay = ft.type(np.exp(-vpm.decay_rate * dt))
     xg, gb, vort, nw, dact = (
         state.glider,
@@ -157,7 +158,7 @@ def rollout(
             free_total = vort[:, 2].sum(1)
             # No-through-flow at the collocation points plus Kelvin, Γ_S = 𝒦⁻¹ b.
             rc = on_plate(r_le, e_t, lay.collocation)
-            v = free_velocity(rc, vort, rc4) - plate_velocity(rc, r_ref, v_ref, w)
+            v = free_velocity(rc, vort) - plate_velocity(rc, r_ref, v_ref, w)
             rhs = np.concatenate([-(v * normal[:, None]).sum(-1), -free_total[:, None]], 1)
             gam_s = np.einsum("bij,bj->bi", kinv[np.where(shed, SEPARATED, 0)], rhs)
             g_lev = gam_s[:, nb]
@@ -171,7 +172,7 @@ def rollout(
                 nw[sel] += 1
             # Unsteady Bernoulli loads at the bound vortices.
             rb = on_plate(r_le, e_t, lay.bound)
-            v = free_velocity(rb, vort, rc4) - plate_velocity(rb, r_ref, v_ref, w)
+            v = free_velocity(rb, vort) - plate_velocity(rb, r_ref, v_ref, w)
             vt = (v * e_t[:, None]).sum(-1)
             g_new = gam_s[:, :nb]
             cum = np.cumsum(g_new - gb, axis=1)
@@ -187,7 +188,7 @@ def rollout(
             res["impulse"][:, t] = imp_b + imp_f
             # Velocities of the free vortices, then the disturbance cut, then convection.
             pts = np.moveaxis(vort[:, :2], 1, 2)
-            vel = free_velocity(pts, vort, rc4) + bound_velocity(pts, rb, g_new, floor2)
+            vel = free_velocity(pts, vort) + bound_velocity(pts, rb, g_new, floor2)
             q1 = r_le - 0.02 * gp.chord * normal
             q2 = q1 + gp.chord * e_t
             for q in range(n_pairs):
@@ -213,7 +214,7 @@ def rollout(
                     a0[:, None] * vort[m, :2, w0] + (1 - a0)[:, None] * vort[m, :2, w0 + 1]
                 )
                 vort[m, 2, w0] = g0 + g1
-                vort[m, :, w0 + 1 : -1] = vort[m, :, w0 + 2 :]
+                vort[m, :3, w0 + 1 : -1] = vort[m, :3, w0 + 2 :]
                 vort[m, 2, w0 + nw[m] - 1] = 0.0
                 nw[m] -= 1
         else:

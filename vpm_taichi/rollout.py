@@ -54,8 +54,8 @@ def free_slots(vpm: VPMParams) -> int:
 class BatchState:
     """Full model state of B instances (paper: x = [x_g, r_w, Γ_B, Γ_W], plus counts and flags).
 
-    glider (B, 7); gamma_bound (B, N_b); vortices (B, 3, P), rows x, z [m] and Γ [m²/s]
-    (views `vortex_x`, `vortex_z`, `vortex_gamma`), over P ≥ 2D + C free-vortex slots:
+    glider (B, 7); gamma_bound (B, N_b); vortices (B, 4, P), rows x, z [m], Γ [m²/s] and
+    the core r_c⁴ [m⁴] (views `vortex_x`, `vortex_z`, `vortex_gamma`), over P ≥ 2D + C slots:
     [0, 2D) the disturbance pairs (pair q at 2q (+Γ) and 2q+1 (-Γ), Γ = 0 once removed),
     [2D, 2D + wake_count) the wake, oldest first, and Γ = 0 beyond; wake_count (B,);
     disturbance_active (B, D). The `wake_*` and `disturbance_*` properties are views into
@@ -69,8 +69,11 @@ class BatchState:
     disturbance_active: np.ndarray
 
     @classmethod
-    def initial(cls, glider: np.ndarray, vpm: VPMParams, dtype: np.dtype) -> BatchState:
-        """Still air, no wake, Γ = 0 everywhere; `glider` is (7,) or (B, 7)."""
+    def initial(
+        cls, glider: np.ndarray, vpm: VPMParams, dtype: np.dtype, core_radius: float
+    ) -> BatchState:
+        """Still air, no wake, Γ = 0 everywhere; every slot has the wake core `core_radius`;
+        `glider` is (7,) or (B, 7)."""
         xg = np.array(np.atleast_2d(glider), dtype=dtype)
         if xg.shape[1] != NX:
             raise ValueError(f"glider state must have {NX} entries, got {xg.shape[1]}")
@@ -79,7 +82,9 @@ class BatchState:
         return cls(
             glider=xg,
             gamma_bound=np.zeros((n, vpm.bound_vortices), dtype),
-            vortices=np.zeros((n, 3, slots), dtype),
+            vortices=np.concatenate(
+                [np.zeros((n, 3, slots), dtype), np.full((n, 1, slots), core_radius**4, dtype)], 1
+            ),
             wake_count=np.zeros(n, np.int32),
             disturbance_active=np.zeros((n, d), np.int32),
         )
@@ -143,10 +148,15 @@ class BatchState:
         return BatchState(**{f.name: getattr(self, f.name)[idx].copy() for f in fields(self)})
 
     def inject_pair(
-        self, center: tuple[float, float], direction: float, separation: float, gamma: float
+        self,
+        center: tuple[float, float],
+        direction: float,
+        separation: float,
+        gamma: float,
+        core_radius: float,
     ) -> None:
-        """Add a counter-rotating pair (±Γ, separation d) travelling along `direction` [rad]
-        to every instance, in its first free slot."""
+        """Add a counter-rotating pair (±Γ, separation d, core r_c) travelling along
+        `direction` [rad] to every instance, in its first free slot."""
         free = self.disturbance_active == 0
         if not free.any(axis=1).all():
             raise ValueError("no free disturbance slot: raise model.max_disturbance_pairs")
@@ -157,6 +167,7 @@ class BatchState:
             self.vortex_x[rows, slot] = pos[0]
             self.vortex_z[rows, slot] = pos[1]
             self.vortex_gamma[rows, slot] = g
+            self.vortices[rows, 3, slot] = core_radius**4
         self.disturbance_active[rows, q] = 1
 
     def total_circulation(self) -> np.ndarray:
@@ -232,7 +243,6 @@ class Simulator:
             lev_s=self.layout.lev,
             tev_s=self.layout.tev,
             ref_s=self.layout.reference,
-            rc4=rc**4,
             bound_floor2=rc**2,
             decay_factor=math.exp(-vpm.decay_rate * dt),
             alpha_crit=vpm.alpha_crit,
@@ -246,7 +256,7 @@ class Simulator:
         return Simulator(self.glider, replace(self.vpm, **vpm_overrides), self.dt)
 
     def initial_state(self, glider: np.ndarray) -> BatchState:
-        return BatchState.initial(glider, self.vpm, self.dtype)
+        return BatchState.initial(glider, self.vpm, self.dtype, self.layout.core_radius)
 
     def inject_disturbance(
         self,
@@ -255,10 +265,13 @@ class Simulator:
         direction: float,
         separation: float,
         speed: float,
+        core_radius: float | None = None,
     ) -> float:
-        """Inject the pair that self-propels at `speed` [m/s]; returns its Γ [m²/s]."""
-        gamma = pair_strength_from_speed(speed, separation, self.layout.core_radius)
-        state.inject_pair(center, direction, separation, gamma)
+        """Inject the pair that self-propels at `speed` [m/s] (core r_c, default the wake's);
+        returns its Γ [m²/s]."""
+        rc = self.layout.core_radius if core_radius is None else core_radius
+        gamma = pair_strength_from_speed(speed, separation, rc)
+        state.inject_pair(center, direction, separation, gamma, rc)
         return gamma
 
     def rollout(

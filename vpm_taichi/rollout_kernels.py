@@ -2,7 +2,8 @@
 
 Dimensions: B instances, T steps, N_b bound vortices, D disturbance pairs, C = N_w,max + 2
 wake slots, P ≥ 2D + C free-vortex slots (a multiple of LANES), M = N_b + 2 surface unknowns.
-Free vortices are stored structure-of-arrays, (B, 3, P) rows x, z and Γ: slots [0, 2D) hold
+Free vortices are stored structure-of-arrays, (B, 4, P) rows x, z, Γ and r_c⁴ (each
+vortex's core: the wake's, or the disturbance ring's): slots [0, 2D) hold
 the disturbance pairs (pair q at 2q, 2q+1; Γ = 0 once removed), slots [2D, 2D + N_w) the
 wake, oldest first, and every slot past the live ones holds Γ = 0. The pair loops are then
 branch-free gathers over contiguous memory, which LLVM vectorizes. Floats follow the
@@ -40,17 +41,17 @@ N_OUT = 9
 
 
 @ti.func
-def free_velocity(b, x, z, vort: ti.template(), n, rc4):
+def free_velocity(b, x, z, vort: ti.template(), n):
     """Velocity at (x, z) of free vortices [0, n), regularized: Γ ẑ×d / (2π √(r_c⁴ + r⁴)).
 
-    vort: (B, 3, P) rows x, z, Γ."""
+    vort: (B, 4, P) rows x, z, Γ, r_c⁴."""
     ux = 0.0
     uz = 0.0
     for j in range(n):
         dx = x - vort[b, 0, j]
         dz = z - vort[b, 1, j]
         r2 = dx * dx + dz * dz
-        f = vort[b, 2, j] / ti.sqrt(rc4 + r2 * r2)
+        f = vort[b, 2, j] / ti.sqrt(vort[b, 3, j] + r2 * r2)
         ux -= f * dz
         uz += f * dx
     return ti.Vector([ux, uz]) * INV_2PI
@@ -124,7 +125,6 @@ def _build(fp):
         lev_s=fp,  # LEV position along e_t from the LE (-δ)
         tev_s=fp,  # TEV position (c + δ)
         ref_s=fp,  # wing reference point
-        rc4=fp,  # r_c⁴
         bound_floor2=fp,  # floor of r² in the singular kernel
         decay_factor=fp,  # e^{-γ Δt}
         alpha_crit=fp,
@@ -139,7 +139,7 @@ def _build(fp):
         kinv: ti.types.ndarray(),  # (2, M, M) inverse influence, [attached, separated]
         xg: ti.types.ndarray(),  # (B, 7) glider state, in/out
         gb: ti.types.ndarray(),  # (B, N_b) Γ_B, in/out
-        vort: ti.types.ndarray(),  # (B, 3, P) free vortices: x, z [m], Γ [m²/s], in/out
+        vort: ti.types.ndarray(),  # (B, 4, P) free vortices: x, z [m], Γ [m²/s], r_c⁴ [m⁴]
         wcount: ti.types.ndarray(),  # (B,) live wake vortices N_w, in/out
         dact: ti.types.ndarray(),  # (B, D) disturbance pair alive flags, in/out
         u: ti.types.ndarray(),  # (B, T) elevator rate commands [rad/s] (added to the policy's)
@@ -204,7 +204,7 @@ def _build(fp):
                         # No-through-flow at each collocation point, ṽ = v_free - v_plate.
                         for i in range(nb + 1):
                             r = r_le + (i * p.panel_length) * e_t
-                            v = free_velocity(b, r[0], r[1], vort, n_gather, p.rc4)
+                            v = free_velocity(b, r[0], r[1], vort, n_gather)
                             v -= v_ref + w * ti.Vector([-(r - r_ref)[1], (r - r_ref)[0]])
                             s_sys[b, 0, i] = -v.dot(n)
                         s_sys[b, 0, nb + 1] = -free_total
@@ -234,7 +234,7 @@ def _build(fp):
                         bound_total = 0.0
                         for i in range(nb):
                             rb = ti.Vector([s_bound[b, 0, i], s_bound[b, 1, i]])
-                            v = free_velocity(b, rb[0], rb[1], vort, n_gather, p.rc4)
+                            v = free_velocity(b, rb[0], rb[1], vort, n_gather)
                             v -= v_ref + w * ti.Vector([-(rb - r_ref)[1], (rb - r_ref)[0]])
                             g_new = s_sys[b, 1, i]
                             cum += g_new - gb[b, i]
@@ -260,7 +260,7 @@ def _build(fp):
                         for i in range(n_free):
                             x = vort[b, 0, i]
                             z = vort[b, 1, i]
-                            v = free_velocity(b, x, z, vort, n_gather, p.rc4)
+                            v = free_velocity(b, x, z, vort, n_gather)
                             v += bound_velocity(b, x, z, s_bound, p.bound_floor2)
                             s_vel[b, 0, i] = v[0]
                             s_vel[b, 1, i] = v[1]

@@ -90,6 +90,7 @@ def run(
                 math.radians(disturbance.direction_deg),
                 disturbance.separation,
                 disturbance.speed,
+                disturbance.core_radius,
             )
         sl = slice(a, b)
         parts.append(

@@ -1,0 +1,102 @@
+"""State estimation for the NMPC: the glider state x_g = [x, z, θ, φ, ẋ, ż, θ̇] from mocap poses.
+
+x, z, θ and their rates come from a fading-memory α-β-γ (constant-acceleration) filter per
+axis on the stamped poses — the perch's accelerations (θ̈ ~ 100 rad/s²) make an α-β filter's
+rate lag several rad/s — and φ is not
+measured: it is the commanded elevator passed through the servo model (link latency, then a
+rate limit), as the relay and servo would move it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from .glider import NX, PHI
+
+
+class AlphaBetaGamma:
+    """Fading-memory polynomial tracker with discount θ ∈ (0, 1): α = 1 − θ³,
+    β = 1.5 (1 − θ)² (1 + θ), γ = 0.5 (1 − θ)³; no steady lag under constant acceleration."""
+
+    def __init__(self, discount: float) -> None:
+        th = discount
+        self.alpha = 1.0 - th**3
+        self.beta = 1.5 * (1.0 - th) ** 2 * (1.0 + th)
+        self.gamma = 0.5 * (1.0 - th) ** 3
+        self.x: float | None = None
+        self.v = 0.0
+        self.a = 0.0
+        self.t = 0.0
+
+    def update(self, t: float, z: float) -> None:
+        if self.x is None:
+            self.x, self.t = z, t
+            return
+        dt = t - self.t
+        if dt <= 0:
+            return
+        x = self.x + self.v * dt + 0.5 * self.a * dt * dt
+        v = self.v + self.a * dt
+        r = z - x
+        self.x = x + self.alpha * r
+        self.v = v + self.beta / dt * r
+        self.a += 2.0 * self.gamma / (dt * dt) * r
+        self.t = t
+
+
+class ServoModel:
+    """φ of a servo that follows the command `latency` [s] late at most `rate` [rad/s]."""
+
+    def __init__(self, rate: float, latency: float, phi0: float = 0.0) -> None:
+        self.rate, self.latency = rate, latency
+        self.phi = phi0
+        self.t: float | None = None
+        self.commands: deque[tuple[float, float]] = deque([(-math.inf, phi0)])
+
+    def command(self, t: float, phi_cmd: float) -> None:
+        self.commands.append((t, phi_cmd))
+
+    def advance(self, t: float) -> float:
+        if self.t is None:
+            self.t = t
+        while len(self.commands) > 1 and self.commands[1][0] + self.latency <= t:
+            self.commands.popleft()
+        target = self.commands[0][1]
+        step = self.rate * max(t - self.t, 0.0)
+        self.phi += min(max(target - self.phi, -step), step)
+        self.t = t
+        return self.phi
+
+
+class StateEstimator:
+    def __init__(
+        self, discount: float, servo_rate: float, link_latency: float, phi0: float = 0.0
+    ) -> None:
+        self.axes = [AlphaBetaGamma(discount) for _ in range(3)]
+        self.servo = ServoModel(servo_rate, link_latency, phi0)
+        self.t: float | None = None
+
+    def seed(self, t: float, pose: tuple[float, float, float], velocity: np.ndarray) -> None:
+        """Start from a known state (e.g. the launcher's exit velocity)."""
+        for ax, z, v in zip(self.axes, pose, velocity, strict=True):
+            ax.x, ax.v, ax.a, ax.t = z, float(v), 0.0, t
+        self.t = t
+
+    def update(self, t: float, x: float, z: float, theta: float) -> None:
+        for ax, meas in zip(self.axes, (x, z, theta), strict=True):
+            ax.update(t, meas)
+        self.servo.advance(t)
+        self.t = t
+
+    def command(self, t: float, phi_cmd: float) -> None:
+        self.servo.command(t, phi_cmd)
+
+    def state(self) -> np.ndarray:
+        out = np.zeros(NX)
+        out[:3] = [ax.x for ax in self.axes]
+        out[PHI] = self.servo.phi
+        out[4:] = [ax.v for ax in self.axes]
+        return out

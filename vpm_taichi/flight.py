@@ -1,0 +1,334 @@
+"""`vpm fly`: one perch flown by the NMPC, against the simulated world or the real glider.
+
+The loop is the same for both backends: a mocap pose → the estimator → the controller's
+vortex model → the pressure trigger → replans at 10 Hz → the TVLQR command → the elevator
+angle over the serial link. `fast=True` runs lock-step in simulated time (deterministic for a
+seed, the planner inline with its reply taking effect after the modeled latency); otherwise
+the loop runs in real time against the wall clock with the planner in its own process.
+On every exit the elevator goes neutral and the port is closed.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import perching, scenarios
+from .controller import NMPC, ControllerConfig, PlannerProcess, replan
+from .estimator import StateEstimator
+from .glider import PHI, X, Z
+from .hardware import (
+    ElevatorCalibration,
+    HardwareError,
+    MocapClient,
+    MocapConfig,
+    PressureTrigger,
+    RelayConfig,
+    RelayLink,
+)
+from .missions import Mission
+from .sitl import SimWorld
+
+CONDITIONS = ("undisturbed", "uncompensated", "compensated")
+
+
+@dataclass
+class FlightLog:
+    """What one flight recorded. Frame arrays are per control-loop tick."""
+
+    condition: str
+    seed: int
+    backend: str
+    fast: bool
+    dt: float
+    target: np.ndarray
+    t: list[float] = field(default_factory=list)
+    estimate: list[np.ndarray] = field(default_factory=list)
+    truth: list[np.ndarray] = field(default_factory=list)
+    reference: list[np.ndarray] = field(default_factory=list)
+    phi_cmd: list[float] = field(default_factory=list)
+    u: list[float] = field(default_factory=list)
+    pressure: list[tuple[float, float]] = field(default_factory=list)
+    trigger_t: float | None = None
+    ring_fired_t: float | None = None
+    wake: list[tuple[float, np.ndarray, np.ndarray]] = field(default_factory=list)
+    replans: list = field(default_factory=list)
+    loop_periods: list[float] = field(default_factory=list)
+    aborted: str | None = None
+    plan: perching.Plan | None = None
+    hardware_reader: bool = False
+
+    @property
+    def final_state(self) -> np.ndarray:
+        return (self.truth or self.estimate)[-1]
+
+    @property
+    def final_error(self) -> float:
+        x = self.final_state
+        return float(math.hypot(x[X] - self.target[X], x[Z] - self.target[Z]))
+
+    def replan_stats(self) -> dict:
+        done = [r for r in self.replans if r.compute_s is not None]
+        late = [r for r in done if r.late]
+        return {
+            "requested": len(self.replans),
+            "answered": len(done),
+            "late": len(late),
+            "late_share": len(late) / len(done) if done else 0.0,
+            "compute_s_median": float(np.median([r.compute_s for r in done])) if done else None,
+        }
+
+    def loop_stats(self) -> dict:
+        if not self.loop_periods:
+            return {}
+        p = np.asarray(self.loop_periods)
+        return {
+            "rate_hz": float(1.0 / p.mean()),
+            "period_ms_median": float(1e3 * np.median(p)),
+            "jitter_ms_std": float(1e3 * p.std()),
+            "period_ms_max": float(1e3 * p.max()),
+        }
+
+
+def _relay_config(m: Mission, port: str) -> RelayConfig:
+    r = m.hardware.relay
+    cal = ElevatorCalibration(r.neutral_us, r.us_per_rad, r.reverse, r.min_us, r.max_us)
+    return RelayConfig(
+        port=port,
+        baud=r.baud,
+        channels=r.channels,
+        elevator_channel=r.elevator_channel,
+        neutral_us=r.neutral_us,
+        ready_timeout_s=r.ready_timeout_s,
+        calibration=cal,
+    )
+
+
+def controller_config(m: Mission) -> ControllerConfig:
+    c = m.controller
+    return ControllerConfig(
+        rate_hz=c.rate_hz,
+        replan_hz=c.replan_hz,
+        planning_latency_s=c.planning_latency_s,
+        launch_speed=c.launch_speed,
+        safety_box=tuple(c.safety_box),
+        stale_mocap_s=c.stale_mocap_s,
+        estimator_discount=c.estimator_discount,
+        link_latency_s=c.link_latency_s,
+    )
+
+
+def offline_plan(m: Mission, planner: perching.PerchPlanner) -> perching.Plan:
+    """The pre-launch plan from the nominal launch state, undisturbed (the ring is unknown)."""
+    sim = planner.sim
+    x0 = np.asarray(m.simulation.initial_state, float)
+    n = m.planner.horizon_steps
+    mean0 = scenarios.elevator_rates(m.simulation.elevator_rate_schedule, n, sim.dt)
+    return planner.plan(sim.initial_state(x0), mean0, iterations=m.planner.offline_iterations)
+
+
+def fly(
+    m: Mission,
+    *,
+    condition: str | None = None,
+    seed: int = 0,
+    fast: bool = True,
+    plan: perching.Plan | None = None,
+    threads: int | None = 1,
+    record_wake: bool = True,
+) -> FlightLog:
+    """Fly one perch. A hardware problem ends the flight: the log keeps what was recorded
+    until then and says why in `FlightLog.aborted`."""
+    condition = condition or m.condition
+    cfg = controller_config(m)
+    sim = scenarios.simulator_for(m)
+    planner = perching.PerchPlanner(sim, perching.settings_from(m))
+    plan = plan or offline_plan(m, planner)
+    target = np.asarray(m.planner.target_state, float)
+    log = FlightLog(condition, seed, m.backend, fast, sim.dt, target, plan=plan)
+    rng = np.random.default_rng(seed)
+    world = SimWorld(m, rng, disturbed=condition != "undisturbed") if m.backend == "sim" else None
+    mocap = None
+    log.hardware_reader = False
+    port = world.relay.path if world is not None else m.hardware.relay.port
+    link = RelayLink(_relay_config(m, port))
+    proc = None
+    try:
+        if world is not None:
+            world.relay.announce()
+        link.open()
+        if world is None:
+            mocap = MocapClient(_mocap_config(m))
+            mocap.connect()
+        if not fast:
+            proc = PlannerProcess(m.model_dump(), m.controller.replan_iterations, threads)
+            proc.start()
+        _loop(
+            m, cfg, sim, planner, plan, log, world, mocap, link, proc, fast, condition, record_wake
+        )
+    except HardwareError as err:
+        log.aborted = str(err)
+    finally:
+        link.close()  # neutral first
+        if proc is not None:
+            proc.close()
+        if world is not None:
+            log.ring_fired_t = world.ring.t_fire if world.ring is not None else None
+            world.close()
+        if mocap is not None and not mocap.close():
+            log.hardware_reader = True  # a backend thread is stuck in C++: leave by os._exit
+    return log
+
+
+def _mocap_config(m: Mission) -> MocapConfig:
+    c = m.hardware.mocap
+    return MocapConfig(
+        system=c.system,
+        host=c.host,
+        rigid_body=c.rigid_body,
+        forward_axis=c.forward_axis,
+        up_axis=c.up_axis,
+        body_forward_axis=c.body_forward_axis,
+        connect_timeout_s=c.connect_timeout_s,
+    )
+
+
+def _loop(m, cfg, sim, planner, plan, log, world, mocap, link, proc, fast, condition, record_wake):
+    g = m.glider
+    horizon = m.planner.horizon_steps
+    t_end = horizon * sim.dt
+    frame_dt = 1.0 / cfg.rate_hz
+    replan_every = 1.0 / cfg.replan_hz
+    x0 = np.asarray(m.simulation.initial_state, float)
+    est = StateEstimator(cfg.estimator_discount, g.elevator_rate_max, cfg.link_latency_s, x0[PHI])
+    nmpc = NMPC(sim, cfg, plan, horizon, x0, g.elevator_rate_max)
+    log.replans = nmpc.replans
+    trigger = PressureTrigger(
+        m.controller.trigger_threshold_pa, m.controller.trigger_baseline_tau_s
+    )
+    d = m.disturbance
+    phi_cmd = float(x0[PHI])
+    next_replan, next_pressure = replan_every, 0.0
+    pending: list = []  # fast mode: (time it takes effect, request id, reply)
+    req_id = 0
+    t_launch_wall = time.perf_counter()
+    last_wall = None
+    box = cfg.safety_box
+    if world is None:  # hardware: arm on launch
+        t0 = _wait_for_launch(mocap, est, cfg)
+    k = 0
+    while True:
+        if world is not None:
+            t = k * frame_dt if fast else time.perf_counter() - t_launch_wall
+            if t > t_end + 1e-9:
+                break
+            world.advance(t)
+            x, z, th = world.mocap(t)
+        else:
+            pose = mocap.next_pose(timeout=cfg.stale_mocap_s)
+            t = pose.t - t0
+            if t > t_end:
+                break
+            x, z, th = pose.x, pose.z, pose.theta
+        if k == 0 and world is not None:  # the launcher's nominal exit velocity
+            est.seed(t, (x, z, th), x0[4:])
+        else:
+            est.update(t, x, z, th)
+        x_hat = est.state()
+        if not (box[0] <= x <= box[1] and box[2] <= z <= box[3]):
+            log.aborted = f"left the safety box at x = {x:.2f} m, z = {z:.2f} m"
+            break
+        if nmpc.observe(t, x_hat) and record_wake:
+            v = nmpc.vortex
+            live = slice(0, 2 * v.disturbance_active.shape[1] + int(v.wake_count[0]))
+            log.wake.append((t, v.vortices[0, :, live].copy(), v.disturbance_active[0].copy()))
+        # Pressure sensor → trigger → the characterized ring enters the controller's model.
+        sent_pressure = 0
+        if world is not None and t >= next_pressure:
+            world.relay.send_pressure(world.pressure())
+            next_pressure += 0.01
+            sent_pressure = 1
+        for p in link.pressures(wait_for=sent_pressure if fast else 0):
+            log.pressure.append((t, p))
+            if trigger.update(t, p):
+                log.trigger_t = t
+                if condition == "compensated" and d is not None:
+                    c = (
+                        d.sensor_position[0] + d.offset_from_sensor[0],
+                        d.sensor_position[1] + d.offset_from_sensor[1],
+                    )
+                    nmpc.inject_ring(
+                        c, math.radians(d.direction_deg), d.separation, d.speed, d.core_radius
+                    )
+        # Replanning at 10 Hz.
+        if t >= next_replan:
+            next_replan += replan_every
+            if fast:
+                req_id += 1
+                req = nmpc.request(t, x_hat, req_id)
+                reply = replan(planner, req, m.controller.replan_iterations, cfg.min_replan_steps)
+                pending.append((t + cfg.planning_latency_s, req_id, reply))
+            elif proc.busy is None:
+                req_id += 1
+                proc.submit(nmpc.request(t, x_hat, req_id))
+        if fast:
+            for item in [p for p in pending if p[0] <= t + 1e-9]:
+                pending.remove(item)
+                nmpc.accept(item[2], item[0], item[1])
+        elif proc is not None:
+            for rid, reply in proc.poll():
+                nmpc.accept(reply, t, rid)
+        # Command: integrate u = φ̇ into the elevator angle sent to the relay.
+        u = nmpc.command(t, x_hat)
+        phi_cmd = float(np.clip(phi_cmd + u * frame_dt, g.elevator_min, g.elevator_max))
+        link.send_elevator(phi_cmd)
+        est.command(t, phi_cmd)
+        if world is not None:
+            world.relay.pump(t, expect=link.sent if fast else None)
+        log.t.append(t)
+        log.estimate.append(x_hat)
+        log.reference.append(_reference(nmpc, t))
+        log.phi_cmd.append(phi_cmd)
+        log.u.append(u)
+        if world is not None:
+            log.truth.append(world.truth_at(t).copy())
+        k += 1
+        if not fast:
+            now = time.perf_counter()
+            if last_wall is not None:
+                log.loop_periods.append(now - last_wall)
+            target_wall = t_launch_wall + k * frame_dt
+            if target_wall > now:
+                time.sleep(target_wall - now)
+            last_wall = time.perf_counter()
+    if world is not None and log.truth:
+        world.advance(t_end)
+        log.t.append(t_end)
+        log.truth.append(world.truth_at(t_end).copy())
+        log.estimate.append(log.estimate[-1])
+        log.reference.append(log.reference[-1])
+        log.phi_cmd.append(phi_cmd)
+        log.u.append(0.0)
+
+
+def _reference(nmpc: NMPC, t: float) -> np.ndarray:
+    law = nmpc.policy.law
+    row = int(t / nmpc.dt + 1e-9) - nmpc.policy.start_step
+    return law.x_ref[min(max(row, 0), len(law.x_ref) - 1)].copy()
+
+
+def _wait_for_launch(mocap: MocapClient, est: StateEstimator, cfg: ControllerConfig) -> float:
+    """Arm: track the glider on the launcher until ẋ exceeds the launch speed."""
+    first = None
+    while True:
+        pose = mocap.next_pose(timeout=max(cfg.stale_mocap_s, 1.0))
+        if first is None:
+            first = pose
+            est.seed(pose.t, (pose.x, pose.z, pose.theta), np.zeros(3))
+            continue
+        est.update(pose.t, pose.x, pose.z, pose.theta)
+        if est.state()[4] > cfg.launch_speed:
+            return pose.t

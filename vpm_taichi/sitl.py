@@ -1,0 +1,207 @@
+"""Software in the loop (`backend: sim`): the world the same controller flies in.
+
+The glider is its own VPM instance (finer Δt than the controller's), launched with random
+variation; the ring is fired by a simulated operator at the nominal time ± jitter; mocap
+delivers the truth pose at 120 Hz with noise and latency; the serial link carries the real
+protocol bytes over a pty to a simulated relay, which applies the link latency, the 100 ms
+failsafe and the servo's rate limit; the pressure sensor reads the stagnation pressure of
+the flow at its position.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import reference
+from .glider import PHI, X, Z
+from .hardware import ElevatorCalibration
+from .missions import Mission
+from .protocol import CHANNELS, FrameDecoder, encode_pressure
+from .rollout import Simulator
+
+
+class SimRelay:
+    """The relay at the master side of a pty: what the controller's serial port talks to."""
+
+    def __init__(self, calibration: ElevatorCalibration, latency: float, channel: int) -> None:
+        self.master, slave = os.openpty()
+        self.path = os.ttyname(slave)
+        os.close(slave)
+        os.set_blocking(self.master, False)
+        self.calibration, self.latency, self.channel = calibration, latency, channel
+        self.decoder = FrameDecoder()
+        self.pulses: list[tuple[float, int]] = []  # (time it acts, µs)
+        self.frames = 0
+        self.seq = 0
+
+    def announce(self, delay: float = 0.05) -> None:
+        """Print READY shortly after the port opens (pyserial flushes input on open)."""
+        threading.Timer(delay, lambda: os.write(self.master, b"READY vpm-relay sim\r\n")).start()
+
+    def pump(self, t: float, expect: int | None = None, timeout: float = 0.05) -> None:
+        """Take the frames the controller wrote; each acts `latency` later. With `expect`,
+        wait (up to `timeout`) until that many frames have arrived in all (lock-step)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                data = os.read(self.master, 4096)
+            except BlockingIOError:
+                data = b""
+            if not data:
+                if expect is None or self.frames >= expect or time.monotonic() > deadline:
+                    return
+                time.sleep(0.0002)
+                continue
+            for f in self.decoder.feed(data):
+                if f.kind == CHANNELS:
+                    self.pulses.append((t + self.latency, f.channels()[self.channel - 1]))
+                    self.frames += 1
+
+    def target(self, t: float) -> float:
+        """Elevator target φ at time t; neutral before the first frame and 100 ms after the
+        last one that acted (failsafe)."""
+        acting = [(ta, us) for ta, us in self.pulses if ta <= t]
+        if not acting or t - acting[-1][0] > 0.1:
+            return self.calibration.angle(self.calibration.neutral_us)
+        return self.calibration.angle(acting[-1][1])
+
+    def send_pressure(self, pascal: float) -> None:
+        os.write(self.master, encode_pressure(pascal, self.seq))
+        self.seq = (self.seq + 1) & 0xFF
+
+    def close(self) -> None:
+        os.close(self.master)
+
+
+@dataclass
+class RingShot:
+    t_fire: float
+    center: tuple[float, float]
+    direction: float
+    separation: float
+    speed: float
+    core_radius: float
+
+
+class SimWorld:
+    def __init__(self, mission: Mission, rng: np.random.Generator, disturbed: bool) -> None:
+        self.mission = mission
+        g, s = mission.glider.params(), mission.sitl
+        self.truth = Simulator(g, mission.model.params(), s.truth_dt)
+        self.x0 = np.asarray(mission.simulation.initial_state, float) + rng.normal(
+            0.0, 1.0, 7
+        ) * np.asarray(s.launch_std)
+        self.state = self.truth.initial_state(self.x0)
+        self.t = 0.0
+        self.rng = rng
+        self.rate_max = g.elevator_rate_max
+        self.history = [(0.0, self.state.glider[0].copy())]
+        rel = mission.hardware.relay
+        cal = ElevatorCalibration(
+            rel.neutral_us, rel.us_per_rad, rel.reverse, rel.min_us, rel.max_us
+        )
+        self.relay = SimRelay(cal, s.link_latency_s, rel.elevator_channel)
+        d = mission.disturbance
+        self.ring = None
+        if disturbed and d is not None:
+            t_fire = max(0.0, d.inject_time + rng.normal(0.0, s.operator_jitter_s))
+            self.ring = RingShot(
+                t_fire,
+                tuple(d.center),
+                math.radians(d.direction_deg),
+                d.separation,
+                d.speed,
+                d.core_radius,
+            )
+        self.fired = False
+
+    def advance(self, t_to: float) -> None:
+        """Step the truth glider until its time covers t_to (poses are interpolated within a
+        step); the servo follows the relay's target at its rate."""
+        dt = self.truth.dt
+        while self.t < t_to - 1e-9:
+            if self.ring is not None and not self.fired and self.t >= self.ring.t_fire:
+                r = self.ring
+                self.truth.inject_disturbance(
+                    self.state, r.center, r.direction, r.separation, r.speed, r.core_radius
+                )
+                self.fired = True
+            phi = self.state.glider[0, PHI]
+            u = np.clip((self.relay.target(self.t) - phi) / dt, -self.rate_max, self.rate_max)
+            self.truth.rollout(self.state, np.array([u]))
+            self.t += dt
+            self.history.append((self.t, self.state.glider[0].copy()))
+
+    def truth_at(self, t: float) -> np.ndarray:
+        """Truth glider state at time t (linear between truth steps)."""
+        times = [h[0] for h in self.history]
+        i = int(np.searchsorted(times, t))
+        if i <= 0:
+            return self.history[0][1]
+        if i >= len(times):
+            return self.history[-1][1]
+        (t0, a), (t1, b) = self.history[i - 1], self.history[i]
+        w = (t - t0) / (t1 - t0)
+        return a + w * (b - a)
+
+    def mocap(self, t: float) -> tuple[float, float, float]:
+        """The pose mocap reports at t: the truth `latency` earlier, with noise."""
+        s = self.mission.sitl
+        x = self.truth_at(t - s.mocap_latency_s)
+        n = self.rng.normal(0.0, 1.0, 3) * [s.mocap_noise_m, s.mocap_noise_m, s.mocap_noise_rad]
+        return float(x[X] + n[0]), float(x[Z] + n[1]), float(x[2] + n[2])
+
+    def pressure(self) -> float:
+        """Stagnation pressure ½ρ max(0, −u·n)² of the free-vortex flow at the sensor [Pa]."""
+        d = self.mission.disturbance
+        if d is None:
+            return float(self.rng.normal(0.0, self.mission.sitl.pressure_noise_pa))
+        p = np.array([[d.sensor_position]], self.state.vortices.dtype)
+        u = reference.free_velocity(p, self.state.vortices)[0, 0]
+        facing = math.radians(d.sensor_facing_deg)
+        towards = -(u[0] * math.cos(facing) + u[1] * math.sin(facing))
+        rho = self.mission.glider.air_density
+        noise = self.rng.normal(0.0, self.mission.sitl.pressure_noise_pa)
+        return float(0.5 * rho * max(towards, 0.0) ** 2 + noise)
+
+    def close(self) -> None:
+        self.relay.close()
+
+
+def characterize_ring(mission: Mission, shots: int = 5, seed: int = 0) -> dict:
+    """The offline characterization of paper §V-A, in the simulated world: fire the ring
+    `shots` times, trigger on the simulated sensor at 100 Hz as in flight, and average where
+    the pair's centre was relative to the sensor at the trigger."""
+    from .hardware import PressureTrigger
+
+    d, c = mission.disturbance, mission.controller
+    if d is None:
+        raise ValueError("the mission has no disturbance to characterize")
+    offsets = []
+    for i in range(shots):
+        world = SimWorld(mission, np.random.default_rng(seed + i), disturbed=True)
+        trig = PressureTrigger(c.trigger_threshold_pa, c.trigger_baseline_tau_s)
+        t = 0.0
+        while t < world.ring.t_fire + 2.0:
+            world.advance(t)
+            if trig.update(t, world.pressure()):
+                v = world.state.vortices[0]
+                centre = v[:2, :2].mean(axis=1)
+                offsets.append(centre - np.asarray(d.sensor_position))
+                break
+            t += 0.01
+        world.close()
+    if not offsets:
+        raise ValueError("the simulated sensor never triggered: check the sensor position")
+    arr = np.array(offsets)
+    return {
+        "offset_from_sensor": arr.mean(axis=0).tolist(),
+        "std": arr.std(axis=0).tolist(),
+        "shots": len(arr),
+    }
