@@ -26,6 +26,10 @@ from .planner import shift
 from .rollout import BatchState, FeedbackLaw, Simulator
 
 
+class PlannerError(RuntimeError):
+    """The planning process failed; str() is the one-line message."""
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
     rate_hz: float = 120.0  # control loop = mocap rate
@@ -37,6 +41,7 @@ class ControllerConfig:
     stale_mocap_s: float = 0.05
     estimator_discount: float = 0.5
     link_latency_s: float = 0.03  # PC → relay → receiver → servo, for the servo model
+    mocap_latency_s: float = 0.008  # camera to PC, extrapolated by the estimator
 
 
 @dataclass
@@ -193,8 +198,12 @@ def _planner_main(conn, mission_data: dict, threads: int | None, iterations: int
     runtime.init("cpu", "f32", threads)
     mission = parse_mission(mission_data)
     sim = scenarios.simulator_for(mission)
-    planner = perching.PerchPlanner(sim, perching.settings_from(mission))
+    planner = perching.PerchPlanner(sim, perching.replan_settings_from(mission))
     min_steps = ControllerConfig().min_replan_steps
+    x0 = np.asarray(mission.simulation.initial_state, float)  # compile before launch
+    n = mission.planner.horizon_steps
+    warm = planner.plan(sim.initial_state(x0), np.zeros(n), iterations=1)
+    sim.rollout(sim.initial_state(x0), np.zeros((1, 2)), feedback=warm.feedback_law())
     conn.send("ready")
     while True:
         req = conn.recv()
@@ -224,8 +233,12 @@ class PlannerProcess:
             daemon=True,
         )
         self._proc.start()
-        if not self._conn.poll(timeout) or self._conn.recv() != "ready":
-            raise RuntimeError("the planner process did not start")
+        try:
+            ready = self._conn.poll(timeout) and self._conn.recv() == "ready"
+        except EOFError:
+            ready = False
+        if not ready:
+            raise PlannerError("the planner process did not start (see its output above)")
 
     def submit(self, req: ReplanRequest) -> bool:
         if self.busy is not None:

@@ -60,22 +60,28 @@ class ServoModel:
         self.commands.append((t, phi_cmd))
 
     def advance(self, t: float) -> float:
+        """Move over (self.t, t] toward the command in force then; newer ones act after."""
         if self.t is None:
             self.t = t
+        step = self.rate * max(t - self.t, 0.0)
+        self.phi += min(max(self.commands[0][1] - self.phi, -step), step)
         while len(self.commands) > 1 and self.commands[1][0] + self.latency <= t:
             self.commands.popleft()
-        target = self.commands[0][1]
-        step = self.rate * max(t - self.t, 0.0)
-        self.phi += min(max(target - self.phi, -step), step)
         self.t = t
         return self.phi
 
 
 class StateEstimator:
     def __init__(
-        self, discount: float, servo_rate: float, link_latency: float, phi0: float = 0.0
+        self,
+        discount: float,
+        servo_rate: float,
+        link_latency: float,
+        phi0: float = 0.0,
+        mocap_latency: float = 0.0,
     ) -> None:
         self.axes = [AlphaBetaGamma(discount) for _ in range(3)]
+        self.mocap_latency = mocap_latency
         self.servo = ServoModel(servo_rate, link_latency, phi0)
         self.t: float | None = None
 
@@ -95,8 +101,10 @@ class StateEstimator:
         self.servo.command(t, phi_cmd)
 
     def state(self) -> np.ndarray:
+        """x_g now: the tracked pose extrapolated over the mocap latency."""
+        lag = self.mocap_latency
         out = np.zeros(NX)
-        out[:3] = [ax.x for ax in self.axes]
+        out[:3] = [ax.x + ax.v * lag + 0.5 * ax.a * lag * lag for ax in self.axes]
         out[PHI] = self.servo.phi
-        out[4:] = [ax.v for ax in self.axes]
+        out[4:] = [ax.v + ax.a * lag for ax in self.axes]
         return out

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import perching, scenarios
-from .controller import NMPC, ControllerConfig, PlannerProcess, replan
+from .controller import NMPC, ControllerConfig, PlannerError, PlannerProcess, replan
 from .estimator import StateEstimator
 from .glider import PHI, X, Z
 from .hardware import (
@@ -62,12 +62,16 @@ class FlightLog:
     hardware_reader: bool = False
 
     @property
-    def final_state(self) -> np.ndarray:
-        return (self.truth or self.estimate)[-1]
+    def final_state(self) -> np.ndarray | None:
+        frames = self.truth or self.estimate
+        return frames[-1] if frames else None
 
     @property
     def final_error(self) -> float:
+        """Final distance to the perch [m]; NaN when the flight recorded no frame."""
         x = self.final_state
+        if x is None:
+            return math.nan
         return float(math.hypot(x[X] - self.target[X], x[Z] - self.target[Z]))
 
     def replan_stats(self) -> dict:
@@ -118,6 +122,7 @@ def controller_config(m: Mission) -> ControllerConfig:
         stale_mocap_s=c.stale_mocap_s,
         estimator_discount=c.estimator_discount,
         link_latency_s=c.link_latency_s,
+        mocap_latency_s=c.mocap_latency_s,
     )
 
 
@@ -145,8 +150,8 @@ def fly(
     condition = condition or m.condition
     cfg = controller_config(m)
     sim = scenarios.simulator_for(m)
-    planner = perching.PerchPlanner(sim, perching.settings_from(m))
-    plan = plan or offline_plan(m, planner)
+    plan = plan or offline_plan(m, perching.PerchPlanner(sim, perching.settings_from(m)))
+    planner = perching.PerchPlanner(sim, perching.replan_settings_from(m))
     target = np.asarray(m.planner.target_state, float)
     log = FlightLog(condition, seed, m.backend, fast, sim.dt, target, plan=plan)
     rng = np.random.default_rng(seed)
@@ -166,10 +171,11 @@ def fly(
         if not fast:
             proc = PlannerProcess(m.model_dump(), m.controller.replan_iterations, threads)
             proc.start()
+            _warm_up(sim, world)
         _loop(
             m, cfg, sim, planner, plan, log, world, mocap, link, proc, fast, condition, record_wake
         )
-    except HardwareError as err:
+    except (HardwareError, PlannerError) as err:
         log.aborted = str(err)
     finally:
         link.close()  # neutral first
@@ -203,7 +209,13 @@ def _loop(m, cfg, sim, planner, plan, log, world, mocap, link, proc, fast, condi
     frame_dt = 1.0 / cfg.rate_hz
     replan_every = 1.0 / cfg.replan_hz
     x0 = np.asarray(m.simulation.initial_state, float)
-    est = StateEstimator(cfg.estimator_discount, g.elevator_rate_max, cfg.link_latency_s, x0[PHI])
+    est = StateEstimator(
+        cfg.estimator_discount,
+        g.elevator_rate_max,
+        cfg.link_latency_s,
+        x0[PHI],
+        cfg.mocap_latency_s,
+    )
     nmpc = NMPC(sim, cfg, plan, horizon, x0, g.elevator_rate_max)
     log.replans = nmpc.replans
     trigger = PressureTrigger(
@@ -296,14 +308,15 @@ def _loop(m, cfg, sim, planner, plan, log, world, mocap, link, proc, fast, condi
         if world is not None:
             log.truth.append(world.truth_at(t).copy())
         k += 1
-        if not fast:
-            now = time.perf_counter()
-            if last_wall is not None:
-                log.loop_periods.append(now - last_wall)
+        if not fast:  # pace the loop; periods are start-to-start
             target_wall = t_launch_wall + k * frame_dt
+            now = time.perf_counter()
             if target_wall > now:
                 time.sleep(target_wall - now)
-            last_wall = time.perf_counter()
+            start = time.perf_counter()
+            if last_wall is not None:
+                log.loop_periods.append(start - last_wall)
+            last_wall = start
     if world is not None and log.truth:
         world.advance(t_end)
         log.t.append(t_end)
@@ -332,3 +345,11 @@ def _wait_for_launch(mocap: MocapClient, est: StateEstimator, cfg: ControllerCon
         est.update(pose.t, pose.x, pose.z, pose.theta)
         if est.state()[4] > cfg.launch_speed:
             return pose.t
+
+
+def _warm_up(sim, world: SimWorld | None) -> None:
+    """Compile the control process's kernels before the clock starts (JIT takes ~1 s)."""
+    x0 = np.asarray(sim.initial_state(np.zeros(7)).glider[0])
+    sim.rollout(sim.initial_state(x0), kinematics=x0[None, None, :].copy())
+    if world is not None:
+        world.truth.rollout(world.state.copy(), np.zeros(1))

@@ -170,11 +170,14 @@ class ControllerSection(_Strict):
     replan_hz: Annotated[float, Field(gt=0, le=100)] = 10.0
     planning_latency_s: Annotated[float, Field(gt=0, le=1)] = 0.1
     replan_iterations: Annotated[int, Field(ge=1, le=100)] = 3
+    replan_samples: Annotated[int, Field(ge=2, le=65536)] | None = None  # default: planner's
+    replan_fit_samples: Annotated[int, Field(ge=8, le=65536)] | None = None  # default: policy's
     launch_speed: Annotated[float, Field(gt=0, le=30)] = 3.0
     safety_box: tuple[float, float, float, float] = (-1.0, 6.0, -2.0, 2.0)
     stale_mocap_s: Annotated[float, Field(gt=0, le=1)] = 0.05
     estimator_discount: Annotated[float, Field(gt=0, lt=1)] = 0.5  # α-β-γ filter θ
     link_latency_s: Annotated[float, Field(ge=0, le=0.5)] = 0.03
+    mocap_latency_s: Annotated[float, Field(ge=0, le=0.5)] = 0.008  # extrapolated by the estimator
     trigger_threshold_pa: Annotated[float, Field(gt=0)] = 15.0
     trigger_baseline_tau_s: Annotated[float, Field(gt=0)] = 1.0
 

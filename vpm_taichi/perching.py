@@ -370,6 +370,15 @@ def settings_from(mission) -> PerchSettings:
     )
 
 
+def replan_settings_from(mission) -> PerchSettings:
+    """The perch settings of in-flight replans (the controller's sample counts)."""
+    s, c = settings_from(mission), mission.controller
+    mppi = MPPIConfig(**{**asdict(s.mppi), "samples": c.replan_samples or s.mppi.samples})
+    return PerchSettings(
+        **{**asdict(s), "mppi": mppi, "fit_samples": c.replan_fit_samples or s.fit_samples}
+    )
+
+
 def ring_from(disturbance, dt: float, start_time: float = 0.0) -> RingEvent | None:
     """The mission's ring as an event relative to a plan starting at `start_time` [s]."""
     if disturbance is None:

@@ -14,6 +14,7 @@ import math
 import os
 import threading
 import time
+import tty
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,19 +31,31 @@ class SimRelay:
     """The relay at the master side of a pty: what the controller's serial port talks to."""
 
     def __init__(self, calibration: ElevatorCalibration, latency: float, channel: int) -> None:
-        self.master, slave = os.openpty()
-        self.path = os.ttyname(slave)
-        os.close(slave)
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)  # no echo of what we write before the port is opened
+        self.path = os.ttyname(self.slave)
         os.set_blocking(self.master, False)
         self.calibration, self.latency, self.channel = calibration, latency, channel
         self.decoder = FrameDecoder()
         self.pulses: list[tuple[float, int]] = []  # (time it acts, µs)
         self.frames = 0
         self.seq = 0
+        self._closed = threading.Event()
 
-    def announce(self, delay: float = 0.05) -> None:
-        """Print READY shortly after the port opens (pyserial flushes input on open)."""
-        threading.Timer(delay, lambda: os.write(self.master, b"READY vpm-relay sim\r\n")).start()
+    def announce(self, period: float = 0.05, timeout: float = 10.0) -> None:
+        """Print READY until the controller's first frame arrives (pyserial flushes input
+        on open, and a Nano prints READY after the reset that the open causes)."""
+
+        def repeat():
+            deadline = time.monotonic() + timeout
+            while not self.frames and not self._closed.is_set() and time.monotonic() < deadline:
+                try:
+                    os.write(self.master, b"READY vpm-relay sim\r\n")
+                except OSError:
+                    return
+                time.sleep(period)
+
+        threading.Thread(target=repeat, daemon=True).start()
 
     def pump(self, t: float, expect: int | None = None, timeout: float = 0.05) -> None:
         """Take the frames the controller wrote; each acts `latency` later. With `expect`,
@@ -76,7 +89,9 @@ class SimRelay:
         self.seq = (self.seq + 1) & 0xFF
 
     def close(self) -> None:
+        self._closed.set()
         os.close(self.master)
+        os.close(self.slave)
 
 
 @dataclass

@@ -1,0 +1,167 @@
+"""`vpm fly` in software in the loop, and its failures as a user meets them."""
+
+import json
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+from rerun.chunk import RrdReader
+from typer.testing import CliRunner
+
+from cli import app
+from vpm_taichi import flight, perching, scenarios
+from vpm_taichi.missions import load_mission, parse_mission
+
+SMALL = {
+    "planner": {"samples": 64, "offline_iterations": 10},
+    "policy": {"samples": 32},
+    "controller": {"replan_samples": 32, "replan_fit_samples": 32, "replan_iterations": 1},
+}
+
+
+def _mission(base="perch_disturbed.yaml", **extra):
+    data = load_mission(base).model_dump()
+    for section, values in {**SMALL, **extra}.items():
+        data[section].update(values)
+    return parse_mission(data)
+
+
+def test_fast_sitl_is_deterministic_and_replans_on_time():
+    m = _mission()
+    sim = scenarios.simulator_for(m)
+    plan = flight.offline_plan(m, perching.PerchPlanner(sim, perching.settings_from(m)))
+    a = flight.fly(m, condition="compensated", seed=3, fast=True, plan=plan, record_wake=False)
+    b = flight.fly(m, condition="compensated", seed=3, fast=True, plan=plan, record_wake=False)
+    assert a.aborted is None and a.final_error == b.final_error
+    np.testing.assert_array_equal(np.array(a.truth), np.array(b.truth))
+    stats = a.replan_stats()
+    assert stats["answered"] >= 5 and stats["late"] == 0
+    assert a.trigger_t is not None and a.ring_fired_t < a.trigger_t < a.ring_fired_t + 0.2
+    # The controller's estimate follows the simulated truth (mocap noise, latency, servo).
+    # From the 10th frame (the launch has no motion history) to before the t_end row.
+    est, truth = np.array(a.estimate)[10:-1], np.array(a.truth)[10:-1]
+    assert np.abs(est[:, :3] - truth[:, :3]).max() < 0.02
+    assert np.median(np.abs(est[:, 4] - truth[:, 4])) < 0.1
+
+
+def test_vpm_fly_runs_the_conditions_and_writes_logs_figures_json(tmp_path):
+    mission = tmp_path / "m.yaml"
+    mission.write_text(
+        (tmp_path / "x").parent.joinpath("m.yaml").name
+        and textwrap.dedent(
+            """
+            planner: {samples: 64, offline_iterations: 10}
+            policy: {samples: 32}
+            controller: {replan_samples: 32, replan_fit_samples: 32, replan_iterations: 1}
+            disturbance: {}
+            """
+        )
+    )
+    out, js = tmp_path / "fly", tmp_path / "fly.json"
+    res = CliRunner().invoke(
+        app,
+        [
+            "fly",
+            "-m",
+            str(mission),
+            "--fast",
+            "--condition",
+            "all",
+            "--out",
+            str(out),
+            "--json",
+            str(js),
+        ],
+    )
+    assert res.exit_code == 0, res.stderr
+    summary = json.loads(js.read_text())
+    assert set(summary["conditions"]) == {"undisturbed", "uncompensated", "compensated"}
+    assert summary["conditions"]["undisturbed"]["trigger_s"] == [None]
+    assert summary["conditions"]["compensated"]["trigger_s"][0] > 0
+    assert len(summary["figures"]) == 3
+    entities = {c.entity_path for c in RrdReader(out / "compensated-00.rrd").stream()}
+    for e in (
+        "/world/glider/wing",
+        "/world/model_wake",
+        "/plots/pressure/pa",
+        "/plots/state/x/estimate",
+        "/plots/state/x/reference",
+        "/plots/elevator/command_deg",
+    ):
+        assert e in entities, e
+    assert any(e.startswith("/world/replans/") for e in entities)
+
+
+def _hardware_mission(tmp_path, port, mocap_host="127.0.0.1:9"):
+    p = tmp_path / "hw.yaml"
+    p.write_text(
+        textwrap.dedent(f"""
+        backend: hardware
+        hardware:
+          relay: {{port: "{port}", ready_timeout_s: 0.5}}
+          mocap: {{system: vicon, host: "{mocap_host}", connect_timeout_s: 0.5}}
+        planner: {{samples: 16, offline_iterations: 1}}
+        policy: {{samples: 16}}
+        """)
+    )
+    return p
+
+
+def test_missing_serial_port_is_one_line_and_exit_1(tmp_path):
+    mission = _hardware_mission(tmp_path, "/dev/ttyNOPE")
+    res = CliRunner().invoke(app, ["fly", "-m", str(mission), "--out", str(tmp_path / "o")])
+    assert res.exit_code == 1
+    assert "serial port /dev/ttyNOPE: cannot open" in res.stderr
+    assert "Traceback" not in res.stderr
+    assert (tmp_path / "o" / "undisturbed-00.rrd").exists()  # what was recorded is kept
+
+
+def test_unreachable_mocap_times_out_with_one_line(tmp_path):
+    """A relay on a pty answers; the mocap server (a silent loopback socket) never streams."""
+    script = textwrap.dedent(f"""
+        import os, select, socket, subprocess, sys, threading, time
+        master, slave = os.openpty(); path = os.ttyname(slave)  # slave stays open: no EIO
+        import tty; tty.setraw(slave)  # no echo before the CLI opens the port
+        def relay():  # READY until the first frame: the port opens after the CLI has planned
+            heard = False
+            while True:
+                if not heard:
+                    os.write(master, b"READY vpm-relay 1\\r\\n")
+                r, _, _ = select.select([master], [], [], 0.1)
+                if r:
+                    try:
+                        heard = heard or len(os.read(master, 4096)) > 0
+                    except OSError:
+                        return
+        threading.Thread(target=relay, daemon=True).start()
+        srv = socket.socket(); srv.bind(("127.0.0.1", 0)); srv.listen(1)
+        host = f"127.0.0.1:{{srv.getsockname()[1]}}"
+        yaml = open({str(tmp_path / "tpl.yaml")!r}).read()
+        yaml = yaml.replace("PORT", path).replace("HOST", host)
+        open({str(tmp_path / "hw.yaml")!r}, "w").write(yaml)
+        p = subprocess.run([sys.executable, "-m", "cli", "fly", "-m", {str(tmp_path / "hw.yaml")!r},
+                            "--out", {str(tmp_path / "o")!r}], capture_output=True, text=True,
+                           timeout=120, env={{**os.environ, "ENABLE_TAICHI_HEADER_PRINT": "0"}})
+        print(p.returncode); print(p.stderr.strip().splitlines()[-1])
+        """)
+    _hardware_mission(tmp_path, "PORT", "HOST").rename(tmp_path / "tpl.yaml")
+    out = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        cwd=str(flight.__file__).rsplit("/vpm_taichi", 1)[0],
+    )
+    code, last = out.stdout.strip().splitlines()[-2:]
+    assert code == "1", out.stdout + out.stderr
+    assert last.startswith("error: flight aborted: mocap vicon at 127.0.0.1:")
+    assert "no frame" in last
+    assert (tmp_path / "o" / "undisturbed-00.rrd").exists()
+
+
+def test_bad_mission_for_fly_exits_2(tmp_path):
+    p = tmp_path / "bad.yaml"
+    p.write_text("controller:\n  rate_hz: 5\n")
+    res = CliRunner().invoke(app, ["fly", "-m", str(p)])
+    assert res.exit_code == 2 and "controller.rate_hz: must be >= 10" in res.stderr
