@@ -546,9 +546,11 @@ def fly(
                 f"{100 * log.final_error:6.1f} cm; trigger {trig}; replans "
                 f"{rs['answered']}/{rs['requested']}, late {rs['late']}{extra}; log {path}"
             )
-            if log.aborted:
+            if log.aborted and (log.fatal or m.backend == "hardware"):
                 failure = log
                 break
+            if log.aborted:
+                typer.echo(f"{'':>13} trial {i:2d} aborted: {log.aborted}")
         if failure:
             break
     summary = {"mission": mission, "fast": fast, "trials": trials, "conditions": {}}
@@ -568,6 +570,7 @@ def fly(
             "replans": [f.replan_stats() for f in logs],
             "loop": [f.loop_stats() for f in logs],
             "aborted": [f.aborted for f in logs],
+            "loop_rate_hz": [f.loop_stats().get("rate_hz") for f in logs],
         }
     if not failure:
         target = np.asarray(m.planner.target_state)

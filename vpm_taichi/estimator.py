@@ -60,15 +60,18 @@ class ServoModel:
         self.commands.append((t, phi_cmd))
 
     def advance(self, t: float) -> float:
-        """Move over (self.t, t] toward the command in force then; newer ones act after."""
+        """Move over (self.t, t], switching targets exactly when each command takes effect."""
         if self.t is None:
             self.t = t
-        step = self.rate * max(t - self.t, 0.0)
-        self.phi += min(max(self.commands[0][1] - self.phi, -step), step)
-        while len(self.commands) > 1 and self.commands[1][0] + self.latency <= t:
+        while True:
+            switch = self.commands[1][0] + self.latency if len(self.commands) > 1 else math.inf
+            end = min(t, switch)
+            step = self.rate * max(end - self.t, 0.0)
+            self.phi += min(max(self.commands[0][1] - self.phi, -step), step)
+            self.t = max(self.t, end)
+            if switch > t:
+                return self.phi
             self.commands.popleft()
-        self.t = t
-        return self.phi
 
 
 class StateEstimator:

@@ -60,6 +60,7 @@ class FlightLog:
     aborted: str | None = None
     plan: perching.Plan | None = None
     hardware_reader: bool = False
+    fatal: bool = False  # a hardware or planner failure (a safety-box abort is an outcome)
 
     @property
     def final_state(self) -> np.ndarray | None:
@@ -177,6 +178,7 @@ def fly(
         )
     except (HardwareError, PlannerError) as err:
         log.aborted = str(err)
+        log.fatal = True
     finally:
         link.close()  # neutral first
         if proc is not None:
