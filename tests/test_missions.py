@@ -19,7 +19,7 @@ def test_defaults_are_the_design_values():
     assert math.isclose(GliderParams().span * GliderParams().chord, 0.0885)
 
 
-@pytest.mark.parametrize("name", ["perch.yaml", "perch_disturbed.yaml"])
+@pytest.mark.parametrize("name", ["perch.yaml", "perch_disturbed.yaml", "perch_hardware.yaml"])
 def test_shipped_missions_load(name):
     m = load_mission(MISSIONS_DIR / name)
     assert asdict(m.glider.params()) == asdict(GliderParams())
