@@ -577,7 +577,8 @@ def fly(
         figs = figures.experiment_figures(results, target, out_dir, "summary")
         summary["figures"] = [str(p) for p in figs]
         typer.echo("figures: " + ", ".join(str(p) for p in figs))
-    typer.echo(f"logs: {out_dir}  (open one with: rerun {out_dir}/<condition>-00.rrd)")
+    first = out_dir / f"{conds[0]}-00.rrd"
+    typer.echo(f"logs: {out_dir}\nopen the first flight with: rerun {first}")
     if json_path is not None:
         try:
             json_path.parent.mkdir(parents=True, exist_ok=True)
