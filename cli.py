@@ -594,5 +594,49 @@ def fly(
         raise typer.Exit(1)
 
 
+validate_app = typer.Typer(help="Check the model: classical aerodynamics, flight logs.")
+app.add_typer(validate_app, name="validate")
+
+
+@validate_app.command("theory")
+def validate_theory(
+    out: Annotated[Path | None, typer.Option(help="Folder for figures and the log.")] = None,
+    json_path: Annotated[Path | None, typer.Option("--json", help="Write the table.")] = None,
+) -> None:
+    """Wagner, steady thin airfoil, Theodorsen plunge/pitch, vortex pair, Kelvin, convergence."""
+    from vpm_taichi import runtime
+
+    runtime.init("cpu", "f64")
+    from dataclasses import asdict
+
+    from vpm_taichi import figures, recording, validation
+
+    rep = validation.run_theory()
+    typer.echo(
+        f"{'case':44} {'quantity':42} {'model':>10} {'reference':>10} {'error':>10} "
+        f"{'tolerance':>9}  pass"
+    )
+    for r in rep.rows:
+        typer.echo(
+            f"{r.case:44} {r.quantity:42} {r.model:10.4g} {r.reference:10.4g} {r.error:+10.3g} "
+            f"{r.tolerance:9.3g}  {'yes' if r.ok else 'NO'}"
+        )
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    out_dir = out or LOG_DIR / f"validate-{stamp}"
+    figs = figures.theory_figures(rep, out_dir, "theory")
+    rec = recording.open_recording(out_dir / "theory.rrd")
+    recording.log_theory(rec, rep)
+    recording.close_recording(rec)
+    typer.echo(f"figures: {', '.join(map(str, figs))}\nlog: rerun {out_dir / 'theory.rrd'}")
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps([asdict(r) for r in rep.rows], indent=2))
+    failed = [r for r in rep.rows if not r.ok]
+    if failed:
+        typer.echo(f"error: {len(failed)} case(s) outside tolerance", err=True)
+        raise typer.Exit(1)
+    typer.echo(f"all {len(rep.rows)} cases within tolerance")
+
+
 if __name__ == "__main__":
     app()

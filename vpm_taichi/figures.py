@@ -90,3 +90,46 @@ def experiment_figures(results: dict, target, out_dir: Path, stem: str) -> list[
     fig.savefig(paths[-1], dpi=120)
     plt.close(fig)
     return paths
+
+
+def theory_figures(report, out_dir: Path, stem: str) -> list[Path]:
+    """C_N against s over Wagner's function; |C_L| and phase against k over Theodorsen."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    w = report.wagner
+    fig, ax = plt.subplots(figsize=(6, 3.8))
+    ax.plot(w["s"], w["model"], label="VPM (N_b=20, UΔt/c=0.05)")
+    ax.plot(w["s_phi"], w["phi"], "k--", label="Wagner φ(s)")
+    ax.set_xlabel("s = 2Ut/c")
+    ax.set_ylabel("C_N / C_N,steady")
+    ax.set_ylim(0.4, 1.05)
+    ax.legend()
+    ax.set_title("Impulsive start at α = 5°")
+    paths = [out_dir / f"{stem}-wagner.png"]
+    fig.tight_layout()
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+    from . import theory
+
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.6))
+    k_ref = np.linspace(0.05, 1.05, 101)
+    for motion, style, fn in (
+        ("plunge", "tab:blue", theory.plunge_lift),
+        ("pitch", "tab:red", theory.pitch_lift),
+    ):
+        th = report.theodorsen[motion]
+        ref = np.array([fn(k) for k in k_ref])
+        a1.plot(th["k"], np.abs(th["model"]), "o", color=style, label=f"VPM {motion}")
+        a1.plot(k_ref, np.abs(ref), "-", color=style, label=f"Theodorsen {motion}")
+        a2.plot(th["k"], np.degrees(np.angle(th["model"])), "o", color=style)
+        a2.plot(k_ref, np.degrees(np.angle(ref)), "-", color=style)
+    a1.set_xlabel("reduced frequency k")
+    a1.set_ylabel("|C_L| per unit amplitude")
+    a2.set_xlabel("reduced frequency k")
+    a2.set_ylabel("C_L phase [deg]")
+    a1.legend(fontsize=7)
+    fig.suptitle("Harmonic plunge (per h/b) and pitch about c/4 (per rad)")
+    paths.append(out_dir / f"{stem}-theodorsen.png")
+    fig.tight_layout()
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+    return paths

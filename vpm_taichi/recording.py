@@ -401,3 +401,23 @@ def log_flight(rec: rr.RecordingStream, flight, glider: GliderParams, layout: Pl
     if flight.trigger_t is not None:
         rec.set_time("time", duration=flight.trigger_t)
         rec.log(f"{PLOTS}/pressure/trigger", rr.TextLog("pressure trigger: ring injected"))
+
+
+def log_theory(rec: rr.RecordingStream, report) -> None:
+    """Wagner (against s, timeline `s_milli`) and Theodorsen (against k, `k_milli`)."""
+    w = report.wagner
+    for name, s, v in (("model", w["s"], w["model"]), ("wagner", w["s_phi"], w["phi"])):
+        path = f"{PLOTS}/wagner/{name}"
+        rec.log(path, rr.SeriesLines(names=name), static=True)
+        rec.send_columns(
+            path,
+            indexes=[rr.TimeColumn("s_milli", sequence=np.round(s * 1000))],
+            columns=rr.Scalars.columns(scalars=np.asarray(v, float)),
+        )
+    for motion, th in report.theodorsen.items():
+        idx = [rr.TimeColumn("k_milli", sequence=np.round(th["k"] * 1000).astype(int))]
+        for name, z in (("model", th["model"]), ("theodorsen", th["reference"])):
+            for what, v in (("amplitude", np.abs(z)), ("phase_deg", np.degrees(np.angle(z)))):
+                path = f"{PLOTS}/theodorsen/{motion}/{what}/{name}"
+                rec.log(path, rr.SeriesPoints(names=f"{motion} {what} {name}"), static=True)
+                rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=v))
