@@ -638,5 +638,69 @@ def validate_theory(
     typer.echo(f"all {len(rep.rows)} cases within tolerance")
 
 
+@validate_app.command("flight")
+def validate_flight(
+    logs: Annotated[list[Path], typer.Argument(help="`vpm fly` recordings (.rrd) or CSV files.")],
+    mission: Annotated[str, typer.Option("--mission", "-m", help="Mission YAML.")] = "perch.yaml",
+    dt: Annotated[
+        float | None, typer.Option(help="Replay time step [s] (default: the mission's).")
+    ] = None,
+    window: Annotated[int, typer.Option(min=5, max=301, help="Savitzky–Golay window.")] = 15,
+    out: Annotated[Path | None, typer.Option(help="Folder for the figure and the log.")] = None,
+    json_path: Annotated[Path | None, typer.Option("--json", help="Write the table.")] = None,
+) -> None:
+    """Body-z acceleration: measured against the VPM and the flat plate (paper §V-C)."""
+    m = _load(mission, {} if dt is None else {"simulation.dt": dt})
+    from vpm_taichi import flightcheck as fc
+
+    trajs = []
+    for p in logs:
+        try:
+            if p.suffix.lower() == ".csv":
+                trajs.append(fc.read_csv(p, m.glider.elevator_rate_max))
+            else:
+                trajs.append(fc.read_recording(p))
+        except fc.FlightDataError as err:
+            fail(str(err))
+    from vpm_taichi import runtime
+
+    runtime.init("cpu", "f64")
+    from vpm_taichi import figures, recording
+
+    try:
+        comps = [
+            fc.replay(t, m.glider.params(), m.model.params(), m.simulation.dt, window)
+            for t in trajs
+        ]
+    except fc.FlightDataError as err:
+        fail(str(err))
+    pooled = fc.Comparison(
+        "all",
+        np.concatenate([c.t for c in comps]),
+        np.concatenate([c.measured for c in comps]),
+        np.concatenate([c.vpm for c in comps]),
+        np.concatenate([c.flat_plate for c in comps]),
+    ).stats()
+    typer.echo(f"{'model':12} {'mean':>8} {'std':>8}   paper mean   paper std   [m/s²], n samples")
+    for name, st in pooled.items():
+        typer.echo(
+            f"{name:12} {st['mean']:+8.2f} {st['std']:8.2f}   {fc.PAPER[name]['mean']:+10.1f} "
+            f"{fc.PAPER[name]['std']:11.1f}   n = {st['n']}"
+        )
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    out_dir = out or LOG_DIR / f"validate-{stamp}"
+    fig = figures.acceleration_error_figure(comps, out_dir / "flight-acceleration-errors.png")
+    rec = recording.open_recording(out_dir / "flight.rrd")
+    recording.log_flight_check(rec, comps)
+    recording.close_recording(rec)
+    typer.echo(f"figure: {fig}\nlog: rerun {out_dir / 'flight.rrd'}")
+    if json_path is not None:
+        per = {c.source: c.stats() for c in comps}
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(
+            json.dumps({"pooled": pooled, "per_flight": per, "paper": fc.PAPER}, indent=2)
+        )
+
+
 if __name__ == "__main__":
     app()

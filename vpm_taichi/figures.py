@@ -133,3 +133,26 @@ def theory_figures(report, out_dir: Path, stem: str) -> list[Path]:
     fig.savefig(paths[-1], dpi=120)
     plt.close(fig)
     return paths
+
+
+def acceleration_error_figure(comparisons, path: Path) -> Path:
+    """Histograms of the body-z acceleration errors of both models (paper Fig. zerr)."""
+    fig, ax = plt.subplots(figsize=(6, 3.8))
+    for name, attr, color in (("VPM", "vpm", "tab:red"), ("flat plate", "flat_plate", "0.4")):
+        e = np.concatenate([getattr(c, attr) - c.measured for c in comparisons])
+        ax.hist(
+            e,
+            bins=40,
+            alpha=0.55,
+            color=color,
+            label=f"{name}: mean {e.mean():+.2f}, std {e.std():.2f} m/s²",
+        )
+    ax.axvline(0, color="k", lw=0.6)
+    ax.set_xlabel("predicted − measured body-z acceleration [m/s²]")
+    ax.set_ylabel("samples")
+    ax.legend(fontsize=8)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

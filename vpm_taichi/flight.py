@@ -48,6 +48,7 @@ class FlightLog:
     t: list[float] = field(default_factory=list)
     estimate: list[np.ndarray] = field(default_factory=list)
     truth: list[np.ndarray] = field(default_factory=list)
+    mocap: list[tuple[float, float, float, float]] = field(default_factory=list)  # t, x, z, θ
     reference: list[np.ndarray] = field(default_factory=list)
     phi_cmd: list[float] = field(default_factory=list)
     u: list[float] = field(default_factory=list)
@@ -247,6 +248,7 @@ def _loop(m, cfg, sim, planner, plan, log, world, mocap, link, proc, fast, condi
             if t > t_end:
                 break
             x, z, th = pose.x, pose.z, pose.theta
+        log.mocap.append((t, x, z, th))
         if k == 0 and world is not None:  # the launcher's nominal exit velocity
             est.seed(t, (x, z, th), x0[4:])
         else:

@@ -373,6 +373,15 @@ def log_flight(rec: rr.RecordingStream, flight, glider: GliderParams, layout: Pl
             path = f"{PLOTS}/state/{name}/truth"
             rec.log(path, rr.SeriesLines(names=f"{name} truth"), static=True)
             rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=flown[:, i]))
+    if flight.mocap:
+        mt, mx, mz, mth = np.array(flight.mocap).T
+        for name, v in (("x", mx), ("z", mz), ("theta", mth)):
+            rec.log(f"{PLOTS}/mocap/{name}", rr.SeriesPoints(names=f"mocap {name}"), static=True)
+            rec.send_columns(
+                f"{PLOTS}/mocap/{name}",
+                indexes=_time_columns(mt),
+                columns=rr.Scalars.columns(scalars=v),
+            )
     for name, series in (("command_deg", np.degrees(flight.phi_cmd)), ("rate_cmd", flight.u)):
         rec.log(f"{PLOTS}/elevator/{name}", rr.SeriesLines(names=name), static=True)
         rec.send_columns(
@@ -421,3 +430,13 @@ def log_theory(rec: rr.RecordingStream, report) -> None:
                 path = f"{PLOTS}/theodorsen/{motion}/{what}/{name}"
                 rec.log(path, rr.SeriesPoints(names=f"{motion} {what} {name}"), static=True)
                 rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=v))
+
+
+def log_flight_check(rec: rr.RecordingStream, comparisons) -> None:
+    """Measured and predicted body-z acceleration of each replayed flight."""
+    for i, c in enumerate(comparisons):
+        idx = _time_columns(c.t)
+        for name, v in (("measured", c.measured), ("vpm", c.vpm), ("flat_plate", c.flat_plate)):
+            path = f"{PLOTS}/flight_{i:02d}/body_z_acceleration/{name}"
+            rec.log(path, rr.SeriesLines(names=name), static=True)
+            rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=v))

@@ -58,11 +58,8 @@ def flat_plate_force(angle: np.ndarray, vel: np.ndarray, area: float, rho: float
     return (rho * area * np.sin(alpha) * (vel * vel).sum(-1))[:, None] * normal
 
 
-def glider_step(xg, u, wing_force, wing_moment, gp: GliderParams, dt: float) -> np.ndarray:
-    """Symplectic-Euler glider step (paper §III-B), as `glider.glider_step`, for (B, 7) states."""
-    rate = np.clip(u, -gp.elevator_rate_max, gp.elevator_rate_max)
-    phi_next = np.clip(xg[:, PHI] + rate * dt, gp.elevator_min, gp.elevator_max)
-    phidot = (phi_next - xg[:, PHI]) / dt
+def elevator_force(xg: np.ndarray, phidot: np.ndarray, gp: GliderParams):
+    """Flat-plate elevator force F_e (B, 2) and the arm CG → elevator (B, 2) (paper §III-B)."""
     th, te = xg[:, THETA], xg[:, THETA] + xg[:, PHI]
     w, we = xg[:, THETADOT], xg[:, THETADOT] + phidot
     lt, le = gp.tail_arm, gp.elevator_arm
@@ -74,7 +71,16 @@ def glider_step(xg, u, wing_force, wing_moment, gp: GliderParams, dt: float) -> 
         ],
         -1,
     )
-    fe = flat_plate_force(te, ve, gp.elevator_area, gp.air_density)
+    return flat_plate_force(te, ve, gp.elevator_area, gp.air_density), arm_e
+
+
+def glider_step(xg, u, wing_force, wing_moment, gp: GliderParams, dt: float) -> np.ndarray:
+    """Symplectic-Euler glider step (paper §III-B), as `glider.glider_step`, for (B, 7) states."""
+    rate = np.clip(u, -gp.elevator_rate_max, gp.elevator_rate_max)
+    phi_next = np.clip(xg[:, PHI] + rate * dt, gp.elevator_min, gp.elevator_max)
+    phidot = (phi_next - xg[:, PHI]) / dt
+    fe, arm_e = elevator_force(xg, phidot, gp)
+    th = xg[:, THETA]
     arm_w = -gp.wing_arm * np.stack([np.cos(th), np.sin(th)], -1)
     acc = (wing_force + fe) / gp.mass - np.array([0.0, gp.gravity])
     thetaddot = (cross2(arm_w, wing_force) + cross2(arm_e, fe) + wing_moment) / gp.inertia

@@ -1,0 +1,223 @@
+"""`vpm validate flight`: how well the models predicted a flight (paper §V-C).
+
+Input: `vpm fly` recordings (.rrd; their raw mocap poses, and φ from the SITL truth or the
+estimate) or a motion-capture CSV. The measured body-z acceleration comes from smoothing
+differentiation (Savitzky–Golay) of x(t), z(t); the same motion is replayed through the VPM
+(prescribed kinematics, its wake simulated along) and through the quasi-static flat plate,
+and each model's body-z acceleration a·n, n = (−sin θ, cos θ), is compared with the measured
+one.
+
+CSV format (header required, SI units, one row per mocap frame):
+``t, x, z, theta`` and either ``phi`` (elevator angle [rad]) or ``elevator_cmd`` (commanded
+elevator angle [rad], passed through the servo model's rate limit); ``t`` strictly
+increasing; no empty or non-numeric cells.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+from scipy.signal import savgol_filter
+
+from . import reference
+from .glider import GliderParams
+from .model import VPMParams
+from .rollout import Simulator
+
+REQUIRED = ("t", "x", "z", "theta")
+SKIP_STEPS = 5
+#: The paper's Table (undisturbed hardware perches): body-z acceleration error [m/s²].
+PAPER = {"VPM": {"mean": 0.5, "std": 4.7}, "flat plate": {"mean": 3.9, "std": 5.4}}
+
+
+class FlightDataError(ValueError):
+    """A flight file that cannot be used; str() is the one-line message."""
+
+
+@dataclass
+class Trajectory:
+    """Measured motion: t, x, z, θ, φ (N,) [SI]."""
+
+    source: str
+    t: np.ndarray
+    x: np.ndarray
+    z: np.ndarray
+    theta: np.ndarray
+    phi: np.ndarray
+
+
+def read_csv(path: Path, elevator_rate_max: float = 13.0) -> Trajectory:
+    try:
+        f = open(path, newline="")
+    except OSError as err:
+        raise FlightDataError(f"{path}: cannot read ({err.strerror})") from None
+    with f:
+        reader = csv.reader(f)
+        header = [h.strip() for h in next(reader, [])]
+        missing = [c for c in REQUIRED if c not in header]
+        if missing:
+            raise FlightDataError(f"{path}: missing column {missing[0]!r} (header: {header})")
+        elev = "phi" if "phi" in header else "elevator_cmd" if "elevator_cmd" in header else None
+        if elev is None:
+            raise FlightDataError(f"{path}: missing column 'phi' (or 'elevator_cmd')")
+        cols = [*REQUIRED, elev]
+        idx = [header.index(c) for c in cols]
+        rows = []
+        for n, row in enumerate(reader, start=2):
+            try:
+                vals = [float(row[i]) for i in idx]
+            except (ValueError, IndexError):
+                bad = next(
+                    (
+                        c
+                        for c, i in zip(cols, idx, strict=True)
+                        if i >= len(row) or not _num(row[i])
+                    ),
+                    "?",
+                )
+                raise FlightDataError(f"{path}: row {n}, column {bad!r}: not a number") from None
+            for c, v in zip(cols, vals, strict=True):
+                if not math.isfinite(v):
+                    raise FlightDataError(f"{path}: row {n}, column {c!r}: {v} is not finite")
+            if rows and vals[0] <= rows[-1][0]:
+                raise FlightDataError(f"{path}: row {n}, column 't': time does not increase")
+            rows.append(vals)
+    if len(rows) < 25:
+        raise FlightDataError(f"{path}: {len(rows)} rows; need at least 25 frames")
+    a = np.array(rows)
+    phi = a[:, 4] if elev == "phi" else _servo(a[:, 0], a[:, 4], elevator_rate_max)
+    return Trajectory(str(path), a[:, 0], a[:, 1], a[:, 2], a[:, 3], phi)
+
+
+def _num(s: str) -> bool:
+    try:
+        float(s)
+        return True
+    except ValueError:
+        return False
+
+
+def _servo(t: np.ndarray, cmd: np.ndarray, rate: float) -> np.ndarray:
+    phi = np.empty_like(cmd)
+    phi[0] = cmd[0]
+    for i in range(1, len(t)):
+        step = rate * (t[i] - t[i - 1])
+        phi[i] = phi[i - 1] + np.clip(cmd[i - 1] - phi[i - 1], -step, step)
+    return phi
+
+
+def read_recording(path: Path) -> Trajectory:
+    """The raw mocap poses of a `vpm fly` recording, and φ (SITL truth, else the estimate)."""
+    from rerun.chunk import RrdReader
+
+    series: dict[str, tuple[list, list]] = {}
+    try:
+        chunks = list(RrdReader(path).stream())
+    except Exception as err:  # noqa: BLE001 - the reader's own error is the message
+        raise FlightDataError(f"{path}: not a readable Rerun recording ({err})") from None
+    for chunk in chunks:
+        name = chunk.entity_path
+        batch = chunk.to_record_batch()
+        if "Scalars:scalars" not in batch.schema.names or "time" not in batch.schema.names:
+            continue
+        ts = batch.column("time").cast("int64").to_numpy() * 1e-9  # durations in ns
+        vs = [v[0] for v in batch.column("Scalars:scalars").to_pylist()]
+        tt, vv = series.setdefault(name, ([], []))
+        tt += ts.tolist()
+        vv += vs
+    need = ["/plots/mocap/x", "/plots/mocap/z", "/plots/mocap/theta"]
+    for n in need:
+        if n not in series:
+            raise FlightDataError(f"{path}: no {n} series: not a `vpm fly` recording")
+    phi_key = next(
+        (k for k in ("/plots/state/phi/truth", "/plots/state/phi/estimate") if k in series), None
+    )
+    if phi_key is None:
+        raise FlightDataError(f"{path}: no elevator angle series")
+
+    def get(key):
+        t, v = series[key]
+        o = np.argsort(t)
+        return np.asarray(t)[o], np.asarray(v, float)[o]
+
+    t, x = get(need[0])
+    _, z = get(need[1])
+    _, th = get(need[2])
+    tp, p = get(phi_key)
+    keep = np.concatenate([[True], np.diff(t) > 0])
+    t, x, z, th = t[keep], x[keep], z[keep], th[keep]
+    return Trajectory(str(path), t, x, z, th, np.interp(t, tp, p))
+
+
+def savgol(t: np.ndarray, y: np.ndarray, window: int, order: int, deriv: int) -> np.ndarray:
+    """Savitzky–Golay derivative of y on its (uniform on average) time grid."""
+    dt = float(np.mean(np.diff(t)))
+    return savgol_filter(y, window, order, deriv=deriv, delta=dt, mode="interp")
+
+
+@dataclass
+class Comparison:
+    source: str
+    t: np.ndarray  # model times
+    measured: np.ndarray  # body-z acceleration [m/s²]
+    vpm: np.ndarray
+    flat_plate: np.ndarray
+
+    def stats(self) -> dict[str, dict[str, float]]:
+        out = {}
+        for name, a in (("VPM", self.vpm), ("flat plate", self.flat_plate)):
+            e = a - self.measured
+            out[name] = {"mean": float(e.mean()), "std": float(e.std()), "n": int(len(e))}
+        return out
+
+
+def replay(
+    traj: Trajectory,
+    glider: GliderParams,
+    vpm: VPMParams,
+    dt: float,
+    window: int = 15,
+    order: int = 3,
+) -> Comparison:
+    """Measured vs predicted body-z acceleration along the measured motion."""
+    if window % 2 == 0 or window <= order:
+        raise FlightDataError(f"window {window} must be odd and larger than the order {order}")
+    t = traj.t
+    meas = {
+        k: [savgol(t, y, window, order, d) for d in (0, 1, 2)]
+        for k, y in (("x", traj.x), ("z", traj.z), ("theta", traj.theta))
+    }
+    phidot = savgol(t, traj.phi, window, order, 1)
+    # Skip the window's edges, where the fit extrapolates.
+    h = window // 2
+    t_model = np.arange(t[h], t[-h - 1], dt)
+    if len(t_model) < 5:
+        raise FlightDataError(f"{traj.source}: too short to replay")
+    kin = np.zeros((len(t_model), 7))
+    for col, (key, der) in {
+        0: ("x", 0),
+        1: ("z", 0),
+        2: ("theta", 0),
+        4: ("x", 1),
+        5: ("z", 1),
+        6: ("theta", 1),
+    }.items():
+        kin[:, col] = np.interp(t_model, t, meas[key][der])
+    kin[:, 3] = np.interp(t_model, t, traj.phi)
+    acc = np.stack([np.interp(t_model, t, meas["x"][2]), np.interp(t_model, t, meas["z"][2])], -1)
+    normal = np.stack([-np.sin(kin[:, 2]), np.cos(kin[:, 2])], -1)
+    measured = (acc * normal).sum(-1)
+    pd = np.interp(t_model, t, phidot)
+    fe, _ = reference.elevator_force(kin, pd, glider)
+    out = {}
+    for name, wing in (("vpm", "vpm"), ("flat_plate", "flat_plate")):
+        sim = Simulator(glider, replace(vpm, wing_model=wing), dt)
+        res = sim.rollout(sim.initial_state(kin[0]), kinematics=kin)
+        a = (res.force[0] + fe) / glider.mass - np.array([0.0, glider.gravity])
+        out[name] = (a * normal).sum(-1)
+    k = SKIP_STEPS  # the replayed wake starts from rest: drop its impulsive start
+    return Comparison(traj.source, t_model[k:], measured[k:], out["vpm"][k:], out["flat_plate"][k:])
