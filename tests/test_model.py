@@ -16,7 +16,7 @@ from vpm_taichi.model import (
     pair_strength_from_speed,
 )
 from vpm_taichi.rollout import Simulator
-from vpm_taichi.scenarios import impulsive_start
+from vpm_taichi.validation import impulsive_run
 
 GLIDER = GliderParams()
 C = GLIDER.chord
@@ -31,28 +31,9 @@ def _make(dt: float = 0.01, **overrides) -> Simulator:
     return Simulator(GLIDER, VPMParams(**vpm), dt)
 
 
-def _impulsive(
-    alpha_deg: float, n_b: int, frac: float, cfl: float, s_end: float = 50.0, alpha_crit_deg=60.0
-):
-    """Impulsive start at α; returns (s, C_N, Γ_B, result, sim). frac: offset = core = frac·c."""
-    dt = cfl * C / U
-    steps = int(round(s_end / 2 / cfl)) + 1
-    sim = _make(
-        dt,
-        bound_vortices=n_b,
-        core_radius_chords=frac,
-        shed_offset_chords=frac,
-        alpha_crit=math.radians(alpha_crit_deg),
-        max_wake=2 * steps + 2,
-    )
-    a = math.radians(alpha_deg)
-    kin = impulsive_start(U, a, steps, dt)
-    res = sim.rollout(sim.initial_state(kin[0]), kinematics=kin)
-    n = np.array([-math.sin(a), math.cos(a)])
-    q = 0.5 * GLIDER.air_density * U**2 * C * GLIDER.span
-    cn = res.force[0] @ n / q
-    s = 2 * U * np.arange(steps) * dt / C
-    return s, cn, res, sim
+def _impulsive(alpha_deg, n_b, frac, cfl, s_end=50.0, alpha_crit_deg=60.0):
+    """(s, C_N, result, sim) of an impulsive start; offset = core = frac·c."""
+    return impulsive_run(GLIDER, alpha_deg, n_b, frac, cfl, s_end, alpha_crit_deg)
 
 
 def _wagner_errors(s, cn, alpha):

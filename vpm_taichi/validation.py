@@ -63,30 +63,41 @@ class TheoryReport:
         )
 
 
-def _sim(glider: GliderParams, n_b: int, frac: float, cfl: float, max_wake: int) -> Simulator:
+def _sim(
+    glider: GliderParams, n_b: int, frac: float, cfl: float, max_wake: int, alpha_crit_deg=60.0
+) -> Simulator:
     vpm = VPMParams(
         bound_vortices=n_b,
         core_radius_chords=frac,
         shed_offset_chords=frac,
         decay_rate=0.0,
-        alpha_crit=math.radians(60.0),
+        alpha_crit=math.radians(alpha_crit_deg),
         max_wake=max_wake,
     )
     return Simulator(glider, vpm, cfl * glider.chord / U)
 
 
-def wagner_run(glider, n_b=20, frac=0.02, cfl=0.05, s_end=50.0, alpha_deg=5.0):
-    """Impulsive start: s (T,), C_N / (2π sinα cosα) (T,), the result and the simulator."""
+def impulsive_run(
+    glider, alpha_deg=5.0, n_b=20, frac=0.02, cfl=0.05, s_end=50.0, alpha_crit_deg=60.0
+):
+    """Impulsive start at α, offset = core = frac·c: s = 2Ut/c (T,), the normal-force
+    coefficient C_N (T,), the result and the simulator."""
     c = glider.chord
     steps = int(round(s_end / 2 / cfl)) + 1
-    sim = _sim(glider, n_b, frac, cfl, 2 * steps + 2)
+    sim = _sim(glider, n_b, frac, cfl, 2 * steps + 2, alpha_crit_deg)
     a = math.radians(alpha_deg)
     kin = impulsive_start(U, a, steps, sim.dt)
     res = sim.rollout(sim.initial_state(kin[0]), kinematics=kin)
     n = np.array([-math.sin(a), math.cos(a)])
     q = 0.5 * glider.air_density * U**2 * c * glider.span
-    ratio = res.force[0] @ n / q / (2 * math.pi * math.sin(a) * math.cos(a))
-    return 2 * U * np.arange(steps) * sim.dt / c, ratio, res, sim
+    return 2 * U * np.arange(steps) * sim.dt / c, res.force[0] @ n / q, res, sim
+
+
+def wagner_run(glider, n_b=20, frac=0.02, cfl=0.05, s_end=50.0, alpha_deg=5.0):
+    """Impulsive start: s (T,), C_N / (2π sinα cosα) (T,), the result and the simulator."""
+    s, cn, res, sim = impulsive_run(glider, alpha_deg, n_b, frac, cfl, s_end)
+    a = math.radians(alpha_deg)
+    return s, cn / (2 * math.pi * math.sin(a) * math.cos(a)), res, sim
 
 
 def harmonic_run(glider, motion: str, k: float, n_b=20, frac=0.02, cfl=0.05) -> complex:
