@@ -66,6 +66,15 @@ def _load(mission_path: str, overrides: dict[str, Any]):
     return mission
 
 
+def write_json(path: Path, payload: object) -> None:
+    """Write a --json result; a path that cannot be written is a one-line error."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(payload, indent=2))
+    except OSError as err:
+        fail(f"--json {path}: cannot write ({err.strerror or err})", 1)
+
+
 def _default_log(kind: str) -> Path:
     return LOG_DIR / f"{kind}-{datetime.now().strftime('%Y%m%d-%H%M%S')}.rrd"
 
@@ -226,11 +235,7 @@ def simulate(
     )
     typer.echo(f"log: {log_path}\nopen it with: rerun {log_path}")
     if json_path is not None:
-        try:
-            json_path.parent.mkdir(parents=True, exist_ok=True)
-            json_path.write_text(json.dumps(summary, indent=2))
-        except OSError as err:
-            fail(f"--json {json_path}: cannot write ({err.strerror or err})", 1)
+        write_json(json_path, summary)
 
 
 @app.command()
@@ -333,11 +338,7 @@ def bench(
         payload = asdict(result)
         for row, r in zip(payload["rows"], result.rows, strict=True):
             row["speedup"] = r.speedup
-        try:
-            json_path.parent.mkdir(parents=True, exist_ok=True)
-            json_path.write_text(json.dumps(payload, indent=2))
-        except OSError as err:
-            fail(f"--json {json_path}: cannot write ({err.strerror or err})", 1)
+        write_json(json_path, payload)
 
 
 @app.command()
@@ -448,11 +449,7 @@ def plan(
     recording.close_recording(rec)
     typer.echo(f"plan: {out}\nlog: {log}\nopen it with: rerun {log}")
     if json_path is not None:
-        try:
-            json_path.parent.mkdir(parents=True, exist_ok=True)
-            json_path.write_text(json.dumps(summary, indent=2))
-        except OSError as e:
-            fail(f"--json {json_path}: cannot write ({e.strerror or e})", 1)
+        write_json(json_path, summary)
 
 
 class ConditionChoice(str, Enum):
@@ -580,11 +577,7 @@ def fly(
     first = out_dir / f"{conds[0]}-00.rrd"
     typer.echo(f"logs: {out_dir}\nopen the first flight with: rerun {first}")
     if json_path is not None:
-        try:
-            json_path.parent.mkdir(parents=True, exist_ok=True)
-            json_path.write_text(json.dumps(summary, indent=2))
-        except OSError as err:
-            fail(f"--json {json_path}: cannot write ({err.strerror or err})", 1)
+        write_json(json_path, summary)
     if failure:
         typer.echo(f"error: flight aborted: {failure.aborted}", err=True)
         if failure.hardware_reader:
@@ -629,8 +622,7 @@ def validate_theory(
     recording.close_recording(rec)
     typer.echo(f"figures: {', '.join(map(str, figs))}\nlog: rerun {out_dir / 'theory.rrd'}")
     if json_path is not None:
-        json_path.parent.mkdir(parents=True, exist_ok=True)
-        json_path.write_text(json.dumps([asdict(r) for r in rep.rows], indent=2))
+        write_json(json_path, [asdict(r) for r in rep.rows])
     failed = [r for r in rep.rows if not r.ok]
     if failed:
         typer.echo(f"error: {len(failed)} case(s) outside tolerance", err=True)
@@ -696,10 +688,7 @@ def validate_flight(
     typer.echo(f"figure: {fig}\nlog: rerun {out_dir / 'flight.rrd'}")
     if json_path is not None:
         per = {c.source: c.stats() for c in comps}
-        json_path.parent.mkdir(parents=True, exist_ok=True)
-        json_path.write_text(
-            json.dumps({"pooled": pooled, "per_flight": per, "paper": fc.PAPER}, indent=2)
-        )
+        write_json(json_path, {"pooled": pooled, "per_flight": per, "paper": fc.PAPER})
 
 
 if __name__ == "__main__":
