@@ -616,8 +616,11 @@ def validate_theory(
         )
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     out_dir = out or LOG_DIR / f"validate-{stamp}"
-    figs = figures.theory_figures(rep, out_dir, "theory")
-    rec = recording.open_recording(out_dir / "theory.rrd")
+    try:
+        figs = figures.theory_figures(rep, out_dir, "theory")
+        rec = recording.open_recording(out_dir / "theory.rrd")
+    except OSError as err:
+        fail(f"--out {out_dir}: cannot write ({err.strerror or err})", 1)
     recording.log_theory(rec, rep)
     recording.close_recording(rec)
     typer.echo(f"figures: {', '.join(map(str, figs))}\nlog: rerun {out_dir / 'theory.rrd'}")
@@ -681,8 +684,11 @@ def validate_flight(
         )
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     out_dir = out or LOG_DIR / f"validate-{stamp}"
-    fig = figures.acceleration_error_figure(comps, out_dir / "flight-acceleration-errors.png")
-    rec = recording.open_recording(out_dir / "flight.rrd")
+    try:
+        fig = figures.acceleration_error_figure(comps, out_dir / "flight-acceleration-errors.png")
+        rec = recording.open_recording(out_dir / "flight.rrd")
+    except OSError as err:
+        fail(f"--out {out_dir}: cannot write ({err.strerror or err})", 1)
     recording.log_flight_check(rec, comps)
     recording.close_recording(rec)
     typer.echo(f"figure: {fig}\nlog: rerun {out_dir / 'flight.rrd'}")
