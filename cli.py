@@ -457,6 +457,7 @@ class ConditionChoice(str, Enum):
     undisturbed = "undisturbed"
     uncompensated = "uncompensated"
     compensated = "compensated"
+    oracle = "oracle"
     all = "all"
 
 
@@ -464,7 +465,11 @@ class ConditionChoice(str, Enum):
 def fly(
     mission: Annotated[str, typer.Option("--mission", "-m", help="Mission YAML.")] = "perch.yaml",
     condition: Annotated[
-        ConditionChoice, typer.Option(help="Experiment condition (default: the mission's).")
+        ConditionChoice,
+        typer.Option(
+            help="Experiment condition (default: the mission's); oracle: SITL only, the true "
+            "ring enters the controller's model when fired."
+        ),
     ] = ConditionChoice.mission,
     trials: Annotated[int, typer.Option(min=1, max=1000, help="Flights per condition.")] = 1,
     seed: Annotated[int, typer.Option(help="First seed (SITL launch, noise, operator).")] = 0,
@@ -500,8 +505,10 @@ def fly(
             f"{ch['shots']} shots) — put it in the mission's disturbance section"
         )
         return
-    if m.backend == "hardware" and (trials > 1 or condition is ConditionChoice.all):
-        fail("--trials and --condition all are for backend: sim; fly hardware one trial a run")
+    if m.backend == "hardware" and (
+        trials > 1 or condition in (ConditionChoice.all, ConditionChoice.oracle)
+    ):
+        fail("--trials and --condition all/oracle are for backend: sim")
     conds = (
         list(flight.CONDITIONS)
         if condition is ConditionChoice.all

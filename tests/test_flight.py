@@ -165,3 +165,12 @@ def test_bad_mission_for_fly_exits_2(tmp_path):
     p.write_text("controller:\n  rate_hz: 5\n")
     res = CliRunner().invoke(app, ["fly", "-m", str(p)])
     assert res.exit_code == 2 and "controller.rate_hz: must be >= 10" in res.stderr
+
+
+def test_oracle_condition_injects_the_true_ring_when_fired():
+    m = _mission()
+    sim = scenarios.simulator_for(m)
+    plan = flight.offline_plan(m, perching.PerchPlanner(sim, perching.settings_from(m)))
+    log = flight.fly(m, condition="oracle", seed=2, fast=True, plan=plan, record_wake=False)
+    assert log.aborted is None
+    assert log.ring_fired_t <= log.trigger_t < log.ring_fired_t + 1.5 / 120  # the next frame

@@ -43,6 +43,7 @@ CONDITION_COLORS = {
     "undisturbed": "tab:green",
     "uncompensated": "tab:blue",
     "compensated": "tab:red",
+    "oracle": "tab:purple",
 }
 
 

@@ -33,6 +33,8 @@ from .missions import Mission
 from .sitl import SimWorld
 
 CONDITIONS = ("undisturbed", "uncompensated", "compensated")
+#: SITL diagnostic: the true ring enters the controller's model when it is fired (no sensor).
+ORACLE = "oracle"
 
 
 @dataclass
@@ -157,6 +159,8 @@ def fly(
     target = np.asarray(m.planner.target_state, float)
     log = FlightLog(condition, seed, m.backend, fast, sim.dt, target, plan=plan)
     rng = np.random.default_rng(seed)
+    if condition == ORACLE and m.backend != "sim":
+        raise ValueError("condition oracle needs backend: sim (it reads the simulated ring)")
     world = SimWorld(m, rng, disturbed=condition != "undisturbed") if m.backend == "sim" else None
     mocap = None
     log.hardware_reader = False
@@ -232,6 +236,7 @@ def _loop(m, cfg, sim, planner, plan, log, world, mocap, link, proc, fast, condi
     t_launch_wall = time.perf_counter()
     last_wall = None
     box = cfg.safety_box
+    oracle_done = False
     if world is None:  # hardware: arm on launch
         t0 = _wait_for_launch(mocap, est, cfg)
     k = 0
@@ -279,6 +284,10 @@ def _loop(m, cfg, sim, planner, plan, log, world, mocap, link, proc, fast, condi
                     nmpc.inject_ring(
                         c, math.radians(d.direction_deg), d.separation, d.speed, d.core_radius
                     )
+        if condition == ORACLE and world.ring is not None and world.fired and not oracle_done:
+            r = world.ring
+            nmpc.inject_ring(r.center, r.direction, r.separation, r.speed, r.core_radius)
+            oracle_done, log.trigger_t = True, t
         # Replanning at 10 Hz.
         if t >= next_replan:
             next_replan += replan_every
