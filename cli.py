@@ -570,6 +570,7 @@ def fly(
             "final_error_m": [f.final_error for f in logs],
             "median_m": float(np.median(e) / 100),
             "trigger_s": [f.trigger_t for f in logs],
+            "injected_s": [f.injected_t for f in logs],
             "ring_fired_s": [f.ring_fired_t for f in logs],
             "replans": [f.replan_stats() for f in logs],
             "loop": [f.loop_stats() for f in logs],

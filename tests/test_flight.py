@@ -173,4 +173,5 @@ def test_oracle_condition_injects_the_true_ring_when_fired():
     plan = flight.offline_plan(m, perching.PerchPlanner(sim, perching.settings_from(m)))
     log = flight.fly(m, condition="oracle", seed=2, fast=True, plan=plan, record_wake=False)
     assert log.aborted is None
-    assert log.ring_fired_t <= log.trigger_t < log.ring_fired_t + 1.5 / 120  # the next frame
+    assert log.ring_fired_t <= log.injected_t < log.ring_fired_t + 1.5 / 120  # the next frame
+    assert log.trigger_t > log.injected_t  # the sensor only hears it later

@@ -55,7 +55,8 @@ class FlightLog:
     phi_cmd: list[float] = field(default_factory=list)
     u: list[float] = field(default_factory=list)
     pressure: list[tuple[float, float]] = field(default_factory=list)
-    trigger_t: float | None = None
+    trigger_t: float | None = None  # the pressure trigger fired
+    injected_t: float | None = None  # the ring entered the controller's model
     ring_fired_t: float | None = None
     wake: list[tuple[float, np.ndarray, np.ndarray]] = field(default_factory=list)
     replans: list = field(default_factory=list)
@@ -284,10 +285,11 @@ def _loop(m, cfg, sim, planner, plan, log, world, mocap, link, proc, fast, condi
                     nmpc.inject_ring(
                         c, math.radians(d.direction_deg), d.separation, d.speed, d.core_radius
                     )
+                    log.injected_t = t
         if condition == ORACLE and world.ring is not None and world.fired and not oracle_done:
             r = world.ring
             nmpc.inject_ring(r.center, r.direction, r.separation, r.speed, r.core_radius)
-            oracle_done, log.trigger_t = True, t
+            oracle_done, log.injected_t = True, t
         # Replanning at 10 Hz.
         if t >= next_replan:
             next_replan += replan_every
