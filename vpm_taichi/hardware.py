@@ -64,7 +64,6 @@ class RelayLink:
         self.decoder = FrameDecoder()
         self.seq = 0
         self.sent = 0
-        self.last_pulses: list[int] = [config.neutral_us] * config.channels
         self._pending: list[Frame] = []
 
     def open(self) -> None:
@@ -97,7 +96,6 @@ class RelayLink:
         except (serial.SerialException, OSError) as err:
             raise HardwareError(f"serial port {self.config.port}: lost ({_why(err)})") from None
         self.sent += 1
-        self.last_pulses = list(pulses)
 
     def send_elevator(self, phi: float) -> int:
         """Command elevator angle φ [rad]; the other channels stay neutral. Returns the µs."""
@@ -290,12 +288,6 @@ class MocapClient:
                 f"{self.where}: no frame of rigid body {self.config.rigid_body!r} "
                 f"within {timeout:.2f} s"
             ) from None
-
-    @property
-    def reader_running(self) -> bool:
-        """True once a reader thread may be blocked inside the backend's C++ code: such a
-        process must leave by os._exit, or the backend's destructor aborts it."""
-        return self.mc is not None
 
     def close(self, timeout: float = 0.5) -> bool:
         """Stop the reader; True when it ended (a streaming backend returns each frame)."""

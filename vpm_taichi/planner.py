@@ -9,7 +9,6 @@ the rollout.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -47,7 +46,6 @@ class MPPIIteration:
 class MPPIResult:
     mean: np.ndarray  # (T,) the optimized control sequence μ
     iterations: list[MPPIIteration] = field(default_factory=list)
-    seconds: float = 0.0
 
     @property
     def cost_history(self) -> list[float]:
@@ -94,12 +92,10 @@ class MPPI:
         cost_fn: Callable[[np.ndarray], np.ndarray],
         iterations: int | None = None,
     ) -> MPPIResult:
-        t0 = time.perf_counter()
         result = MPPIResult(mean=np.clip(np.asarray(mean, float), self.u_min, self.u_max))
         for _ in range(iterations or self.config.iterations):
             result.mean, it = self.iterate(result.mean, cost_fn)
             result.iterations.append(it)
-        result.seconds = time.perf_counter() - t0
         return result
 
 

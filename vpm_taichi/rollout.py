@@ -142,11 +142,6 @@ class BatchState:
             raise ValueError(f"tile needs a batch of 1, got {self.batch}")
         return BatchState(**{f.name: np.repeat(getattr(self, f.name), k, 0) for f in fields(self)})
 
-    def select(self, index: np.ndarray | slice | int) -> BatchState:
-        """The instances `index` as a new state (a copy)."""
-        idx = np.atleast_1d(np.arange(self.batch)[index])
-        return BatchState(**{f.name: getattr(self, f.name)[idx].copy() for f in fields(self)})
-
     def inject_pair(
         self,
         center: tuple[float, float],
