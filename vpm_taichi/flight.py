@@ -179,9 +179,9 @@ def fly(
             proc = PlannerProcess(m.model_dump(), m.controller.replan_iterations, threads)
             proc.start()
             _warm_up(sim, world)
-        _loop(
+        _Flight(
             m, cfg, sim, planner, plan, log, world, mocap, link, proc, fast, condition, record_wake
-        )
+        ).run()
     except (HardwareError, PlannerError) as err:
         log.aborted = str(err)
         log.fatal = True
@@ -210,136 +210,183 @@ def _mocap_config(m: Mission) -> MocapConfig:
     )
 
 
-def _loop(m, cfg, sim, planner, plan, log, world, mocap, link, proc, fast, condition, record_wake):
-    g = m.glider
-    horizon = m.planner.horizon_steps
-    t_end = horizon * sim.dt
-    frame_dt = 1.0 / cfg.rate_hz
-    replan_every = 1.0 / cfg.replan_hz
-    x0 = np.asarray(m.simulation.initial_state, float)
-    est = StateEstimator(
-        cfg.estimator_discount,
-        g.elevator_rate_max,
-        cfg.link_latency_s,
-        x0[PHI],
-        cfg.mocap_latency_s,
-    )
-    nmpc = NMPC(sim, cfg, plan, horizon, x0, g.elevator_rate_max)
-    log.replans = nmpc.replans
-    trigger = PressureTrigger(
-        m.controller.trigger_threshold_pa, m.controller.trigger_baseline_tau_s
-    )
-    d = m.disturbance
-    phi_cmd = float(x0[PHI])
-    next_replan, next_pressure = replan_every, 0.0
-    pending: list = []  # fast mode: (time it takes effect, request id, reply)
-    req_id = 0
-    t_launch_wall = time.perf_counter()
-    last_wall = None
-    box = cfg.safety_box
-    oracle_done = False
-    if world is None:  # hardware: arm on launch
-        t0 = _wait_for_launch(mocap, est, cfg)
-    k = 0
-    while True:
-        if world is not None:
-            t = k * frame_dt if fast else time.perf_counter() - t_launch_wall
-            if t > t_end + 1e-9:
+class _Flight:
+    """The control loop's state and its stages, one method each, run once per mocap frame."""
+
+    def __init__(
+        self,
+        m,
+        cfg,
+        sim,
+        planner,
+        plan,
+        log,
+        world,
+        mocap,
+        link,
+        proc,
+        fast,
+        condition,
+        record_wake,
+    ):
+        self.m, self.cfg, self.planner, self.log = m, cfg, planner, log
+        self.world, self.mocap, self.link, self.proc = world, mocap, link, proc
+        self.fast, self.condition, self.record_wake = fast, condition, record_wake
+        g = m.glider
+        self.t_end = m.planner.horizon_steps * sim.dt
+        self.frame_dt = 1.0 / cfg.rate_hz
+        self.x0 = np.asarray(m.simulation.initial_state, float)
+        self.est = StateEstimator(
+            cfg.estimator_discount,
+            g.elevator_rate_max,
+            cfg.link_latency_s,
+            self.x0[PHI],
+            cfg.mocap_latency_s,
+        )
+        self.nmpc = NMPC(sim, cfg, plan, m.planner.horizon_steps, self.x0, g.elevator_rate_max)
+        log.replans = self.nmpc.replans
+        self.trigger = PressureTrigger(
+            m.controller.trigger_threshold_pa, m.controller.trigger_baseline_tau_s
+        )
+        self.phi_cmd = float(self.x0[PHI])
+        self.next_replan, self.next_pressure = 1.0 / cfg.replan_hz, 0.0
+        self.pending: list = []  # fast mode: (time it takes effect, request id, reply)
+        self.req_id = 0
+        self.oracle_done = False
+
+    def run(self) -> None:
+        t0_wall, last_wall = time.perf_counter(), None
+        t0 = _wait_for_launch(self.mocap, self.est, self.cfg) if self.world is None else 0.0
+        k = 0
+        while (frame := self.pose(k, t0, t0_wall)) is not None:
+            t, x, z, th = frame
+            self.log.mocap.append(frame)
+            if k == 0 and self.world is not None:  # the launcher's nominal exit velocity
+                self.est.seed(t, (x, z, th), self.x0[4:])
+            else:
+                self.est.update(t, x, z, th)
+            x_hat = self.est.state()
+            box = self.cfg.safety_box
+            if not (box[0] <= x <= box[1] and box[2] <= z <= box[3]):
+                self.log.aborted = f"left the safety box at x = {x:.2f} m, z = {z:.2f} m"
                 break
-            world.advance(t)
-            x, z, th = world.mocap(t)
-        else:
-            pose = mocap.next_pose(timeout=cfg.stale_mocap_s)
-            t = pose.t - t0
-            if t > t_end:
-                break
-            x, z, th = pose.x, pose.z, pose.theta
-        log.mocap.append((t, x, z, th))
-        if k == 0 and world is not None:  # the launcher's nominal exit velocity
-            est.seed(t, (x, z, th), x0[4:])
-        else:
-            est.update(t, x, z, th)
-        x_hat = est.state()
-        if not (box[0] <= x <= box[1] and box[2] <= z <= box[3]):
-            log.aborted = f"left the safety box at x = {x:.2f} m, z = {z:.2f} m"
-            break
-        if nmpc.observe(t, x_hat) and record_wake:
-            v = nmpc.vortex
+            self.observe(t, x_hat)
+            self.sense_ring(t)
+            self.replan(t, x_hat)
+            self.command(t, x_hat)
+            k += 1
+            if not self.fast:  # pace the loop; periods are start-to-start
+                wait = t0_wall + k * self.frame_dt - time.perf_counter()
+                if wait > 0:
+                    time.sleep(wait)
+                start = time.perf_counter()
+                if last_wall is not None:
+                    self.log.loop_periods.append(start - last_wall)
+                last_wall = start
+        self.finish()
+
+    def pose(self, k: int, t0: float, t0_wall: float):
+        """(t, x, z, θ) of frame k, or None once the horizon is flown."""
+        if self.world is not None:
+            t = k * self.frame_dt if self.fast else time.perf_counter() - t0_wall
+            if t > self.t_end + 1e-9:
+                return None
+            self.world.advance(t)
+            return (t, *self.world.mocap(t))
+        p = self.mocap.next_pose(timeout=self.cfg.stale_mocap_s)
+        t = p.t - t0
+        return None if t > self.t_end else (t, p.x, p.z, p.theta)
+
+    def observe(self, t: float, x_hat: np.ndarray) -> None:
+        """Step the controller's vortex model with the observed motion (and record it)."""
+        if self.nmpc.observe(t, x_hat) and self.record_wake:
+            v = self.nmpc.vortex
             live = slice(0, 2 * v.disturbance_active.shape[1] + int(v.wake_count[0]))
-            log.wake.append((t, v.vortices[0, :, live].copy(), v.disturbance_active[0].copy()))
-        # Pressure sensor → trigger → the characterized ring enters the controller's model.
-        sent_pressure = 0
-        if world is not None and t >= next_pressure:
+            self.log.wake.append((t, v.vortices[0, :, live].copy(), v.disturbance_active[0].copy()))
+
+    def sense_ring(self, t: float) -> None:
+        """Pressure sensor → trigger → the characterized ring enters the model (compensated);
+        or, as an SITL diagnostic, the true ring when it is fired (oracle)."""
+        world, log, d = self.world, self.log, self.m.disturbance
+        sent = 0
+        if world is not None and t >= self.next_pressure:
             world.relay.send_pressure(world.pressure())
-            next_pressure += 0.01
-            sent_pressure = 1
-        for p in link.pressures(wait_for=sent_pressure if fast else 0):
+            self.next_pressure += 0.01
+            sent = 1
+        for p in self.link.pressures(wait_for=sent if self.fast else 0):
             log.pressure.append((t, p))
-            if trigger.update(t, p):
+            if self.trigger.update(t, p):
                 log.trigger_t = t
-                if condition == "compensated" and d is not None:
+                if self.condition == "compensated" and d is not None:
                     c = (
                         d.sensor_position[0] + d.offset_from_sensor[0],
                         d.sensor_position[1] + d.offset_from_sensor[1],
                     )
-                    nmpc.inject_ring(
+                    self.nmpc.inject_ring(
                         c, math.radians(d.direction_deg), d.separation, d.speed, d.core_radius
                     )
                     log.injected_t = t
-        if condition == ORACLE and world.ring is not None and world.fired and not oracle_done:
+        if (
+            self.condition == ORACLE
+            and world.ring is not None
+            and world.fired
+            and not self.oracle_done
+        ):
             r = world.ring
-            nmpc.inject_ring(r.center, r.direction, r.separation, r.speed, r.core_radius)
-            oracle_done, log.injected_t = True, t
-        # Replanning at 10 Hz.
-        if t >= next_replan:
-            next_replan += replan_every
-            if fast:
-                req_id += 1
-                req = nmpc.request(t, x_hat, req_id)
-                reply = replan(planner, req, m.controller.replan_iterations, cfg.min_replan_steps)
-                pending.append((t + cfg.planning_latency_s, req_id, reply))
-            elif proc.busy is None:
-                req_id += 1
-                proc.submit(nmpc.request(t, x_hat, req_id))
-        if fast:
-            for item in [p for p in pending if p[0] <= t + 1e-9]:
-                pending.remove(item)
+            self.nmpc.inject_ring(r.center, r.direction, r.separation, r.speed, r.core_radius)
+            self.oracle_done, log.injected_t = True, t
+
+    def replan(self, t: float, x_hat: np.ndarray) -> None:
+        """Request a replan at 10 Hz; take the replies that are due."""
+        nmpc, c = self.nmpc, self.m.controller
+        if t >= self.next_replan:
+            self.next_replan += 1.0 / self.cfg.replan_hz
+            if self.fast:
+                self.req_id += 1
+                req = nmpc.request(t, x_hat, self.req_id)
+                reply = replan(self.planner, req, c.replan_iterations, self.cfg.min_replan_steps)
+                self.pending.append((t + self.cfg.planning_latency_s, self.req_id, reply))
+            elif self.proc.busy is None:
+                self.req_id += 1
+                self.proc.submit(nmpc.request(t, x_hat, self.req_id))
+        if self.fast:
+            for item in [p for p in self.pending if p[0] <= t + 1e-9]:
+                self.pending.remove(item)
                 nmpc.accept(item[2], item[0], item[1])
-        elif proc is not None:
-            for rid, reply in proc.poll():
+        elif self.proc is not None:
+            for rid, reply in self.proc.poll():
                 nmpc.accept(reply, t, rid)
-        # Command: integrate u = φ̇ into the elevator angle sent to the relay.
-        u = nmpc.command(t, x_hat)
-        phi_cmd = float(np.clip(phi_cmd + u * frame_dt, g.elevator_min, g.elevator_max))
-        link.send_elevator(phi_cmd)
-        est.command(t, phi_cmd)
-        if world is not None:
-            world.relay.pump(t, expect=link.sent if fast else None)
+
+    def command(self, t: float, x_hat: np.ndarray) -> None:
+        """Integrate u = φ̇ into the elevator angle sent to the relay; record the frame."""
+        g, log = self.m.glider, self.log
+        u = self.nmpc.command(t, x_hat)
+        self.phi_cmd = float(
+            np.clip(self.phi_cmd + u * self.frame_dt, g.elevator_min, g.elevator_max)
+        )
+        self.link.send_elevator(self.phi_cmd)
+        self.est.command(t, self.phi_cmd)
+        if self.world is not None:
+            self.world.relay.pump(t, expect=self.link.sent if self.fast else None)
         log.t.append(t)
         log.estimate.append(x_hat)
-        log.reference.append(_reference(nmpc, t))
-        log.phi_cmd.append(phi_cmd)
+        log.reference.append(_reference(self.nmpc, t))
+        log.phi_cmd.append(self.phi_cmd)
         log.u.append(u)
-        if world is not None:
-            log.truth.append(world.truth_at(t).copy())
-        k += 1
-        if not fast:  # pace the loop; periods are start-to-start
-            target_wall = t_launch_wall + k * frame_dt
-            now = time.perf_counter()
-            if target_wall > now:
-                time.sleep(target_wall - now)
-            start = time.perf_counter()
-            if last_wall is not None:
-                log.loop_periods.append(start - last_wall)
-            last_wall = start
-    if world is not None and log.truth:
-        world.advance(t_end)
-        log.t.append(t_end)
-        log.truth.append(world.truth_at(t_end).copy())
-        log.estimate.append(log.estimate[-1])
-        log.reference.append(log.reference[-1])
-        log.phi_cmd.append(phi_cmd)
-        log.u.append(0.0)
+        if self.world is not None:
+            log.truth.append(self.world.truth_at(t).copy())
+
+    def finish(self) -> None:
+        """SITL: the truth at the end of the horizon closes the record."""
+        log = self.log
+        if self.world is not None and log.truth:
+            self.world.advance(self.t_end)
+            log.t.append(self.t_end)
+            log.truth.append(self.world.truth_at(self.t_end).copy())
+            log.estimate.append(log.estimate[-1])
+            log.reference.append(log.reference[-1])
+            log.phi_cmd.append(self.phi_cmd)
+            log.u.append(0.0)
 
 
 def _reference(nmpc: NMPC, t: float) -> np.ndarray:
