@@ -10,6 +10,16 @@ import numpy as np
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+
+def _save(fig, path: Path) -> Path:
+    """Lay out, write (making the folder) and close a figure."""
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 COLORS = {"open loop": "0.45", "LS-TVLQR": "tab:blue", "FD-TVLQR": "tab:red"}
 
 
@@ -33,10 +43,7 @@ def sweep_figure(sweep, path: Path) -> None:
     ax_t.set_xlabel("initial ẋ [m/s]")
     ax_c.legend()
     ax_c.set_title("Initial-condition sweep, closed loop on the VPM")
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(fig, path)
 
 
 CONDITION_COLORS = {
@@ -50,17 +57,13 @@ CONDITION_COLORS = {
 def experiment_figures(results: dict, target, out_dir: Path, stem: str) -> list[Path]:
     """The paper's figures: final error box plot, all trajectories by condition, and the
     sensor interaction times. results: condition → list of FlightLog."""
-    out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
     conds = [c for c in CONDITION_COLORS if c in results]
     fig, ax = plt.subplots(figsize=(5.5, 4))
     ax.boxplot([[100 * f.final_error for f in results[c]] for c in conds], tick_labels=conds)
     ax.set_ylabel("final position error [cm]")
     ax.set_title("Final position error per condition")
-    paths.append(out_dir / f"{stem}-final-error.png")
-    fig.tight_layout()
-    fig.savefig(paths[-1], dpi=120)
-    plt.close(fig)
+    paths.append(_save(fig, out_dir / f"{stem}-final-error.png"))
     fig, ax = plt.subplots(figsize=(7, 3.5))
     for c in conds:
         for i, f in enumerate(results[c]):
@@ -74,10 +77,7 @@ def experiment_figures(results: dict, target, out_dir: Path, stem: str) -> list[
     ax.set_aspect("equal")
     ax.legend(fontsize=8)
     ax.set_title("Trajectories of all trials")
-    paths.append(out_dir / f"{stem}-trajectories.png")
-    fig.tight_layout()
-    fig.savefig(paths[-1], dpi=120)
-    plt.close(fig)
+    paths.append(_save(fig, out_dir / f"{stem}-trajectories.png"))
     fig, ax = plt.subplots(figsize=(5.5, 3.5))
     for j, c in enumerate(c for c in conds if c != "undisturbed"):
         times = [f.trigger_t for f in results[c] if f.trigger_t is not None]
@@ -86,16 +86,12 @@ def experiment_figures(results: dict, target, out_dir: Path, stem: str) -> list[
     ax.set_yticklabels([c for c in conds if c != "undisturbed"])
     ax.set_xlabel("pressure trigger time after launch [s]")
     ax.set_title("Vortex–sensor interaction times")
-    paths.append(out_dir / f"{stem}-interaction-times.png")
-    fig.tight_layout()
-    fig.savefig(paths[-1], dpi=120)
-    plt.close(fig)
+    paths.append(_save(fig, out_dir / f"{stem}-interaction-times.png"))
     return paths
 
 
 def theory_figures(report, out_dir: Path, stem: str) -> list[Path]:
     """C_N against s over Wagner's function; |C_L| and phase against k over Theodorsen."""
-    out_dir.mkdir(parents=True, exist_ok=True)
     w = report.wagner
     fig, ax = plt.subplots(figsize=(6, 3.8))
     ax.plot(w["s"], w["model"], label="VPM (N_b=20, UΔt/c=0.05)")
@@ -105,10 +101,7 @@ def theory_figures(report, out_dir: Path, stem: str) -> list[Path]:
     ax.set_ylim(0.4, 1.05)
     ax.legend()
     ax.set_title("Impulsive start at α = 5°")
-    paths = [out_dir / f"{stem}-wagner.png"]
-    fig.tight_layout()
-    fig.savefig(paths[-1], dpi=120)
-    plt.close(fig)
+    paths = [_save(fig, out_dir / f"{stem}-wagner.png")]
     from . import theory
 
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.6))
@@ -129,10 +122,7 @@ def theory_figures(report, out_dir: Path, stem: str) -> list[Path]:
     a2.set_ylabel("C_L phase [deg]")
     a1.legend(fontsize=7)
     fig.suptitle("Harmonic plunge (per h/b) and pitch about c/4 (per rad)")
-    paths.append(out_dir / f"{stem}-theodorsen.png")
-    fig.tight_layout()
-    fig.savefig(paths[-1], dpi=120)
-    plt.close(fig)
+    paths.append(_save(fig, out_dir / f"{stem}-theodorsen.png"))
     return paths
 
 
@@ -152,8 +142,4 @@ def acceleration_error_figure(comparisons, path: Path) -> Path:
     ax.set_xlabel("predicted − measured body-z acceleration [m/s²]")
     ax.set_ylabel("samples")
     ax.legend(fontsize=8)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path)

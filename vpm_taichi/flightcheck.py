@@ -24,6 +24,7 @@ import numpy as np
 from scipy.signal import savgol_filter
 
 from . import reference
+from .estimator import ServoModel
 from .glider import GliderParams
 from .model import VPMParams
 from .rollout import Simulator
@@ -102,11 +103,12 @@ def _num(s: str) -> bool:
 
 
 def _servo(t: np.ndarray, cmd: np.ndarray, rate: float) -> np.ndarray:
+    """φ of a servo following the logged commands at its rate limit (no latency)."""
+    servo = ServoModel(rate, latency=0.0, phi0=float(cmd[0]))
     phi = np.empty_like(cmd)
-    phi[0] = cmd[0]
-    for i in range(1, len(t)):
-        step = rate * (t[i] - t[i - 1])
-        phi[i] = phi[i - 1] + np.clip(cmd[i - 1] - phi[i - 1], -step, step)
+    for i, ti in enumerate(t):
+        phi[i] = servo.advance(float(ti))
+        servo.command(float(ti), float(cmd[i]))
     return phi
 
 

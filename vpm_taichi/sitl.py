@@ -117,6 +117,7 @@ class SimWorld:
         self.rng = rng
         self.rate_max = g.elevator_rate_max
         self.history = [(0.0, self.state.glider[0].copy())]
+        self.history_t = [0.0]
         rel = mission.hardware.relay
         cal = ElevatorCalibration(
             rel.neutral_us, rel.us_per_rad, rel.reverse, rel.min_us, rel.max_us
@@ -152,14 +153,14 @@ class SimWorld:
             self.truth.rollout(self.state, np.array([u]))
             self.t += dt
             self.history.append((self.t, self.state.glider[0].copy()))
+            self.history_t.append(self.t)
 
     def truth_at(self, t: float) -> np.ndarray:
         """Truth glider state at time t (linear between truth steps)."""
-        times = [h[0] for h in self.history]
-        i = int(np.searchsorted(times, t))
+        i = int(np.searchsorted(self.history_t, t))
         if i <= 0:
             return self.history[0][1]
-        if i >= len(times):
+        if i >= len(self.history_t):
             return self.history[-1][1]
         (t0, a), (t1, b) = self.history[i - 1], self.history[i]
         w = (t - t0) / (t1 - t0)
