@@ -72,7 +72,7 @@ def test_simulate_prescribed_impulsive_start(tmp_path):
     )
     assert res.exit_code == 0, res.stderr
     shed = np.concatenate(_columns(out, "/plots/lev_shedding", "Scalars:scalars"))
-    assert shed.all()  # 25° > α_crit
+    assert shed[5:].all()  # 25° > α_crit: shed once the circulation has built up
 
 
 @pytest.mark.parametrize(

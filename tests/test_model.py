@@ -10,9 +10,11 @@ from vpm_taichi.model import (
     ATTACHED,
     SEPARATED,
     PlateLayout,
+    Ring,
     VPMParams,
     influence_matrix,
     inverse_influence,
+    kelvin_ring_circulation,
     pair_strength_from_speed,
 )
 from vpm_taichi.rollout import Simulator
@@ -99,7 +101,8 @@ def test_bernoulli_force_agrees_with_impulse_method(alpha_deg):
         assert res.shed.sum() == 0
         assert cn[late].mean() == pytest.approx(cn_imp[late].mean(), rel=0.01)
     else:
-        assert res.shed.all()  # α > α_crit: the LEV is shed every step
+        # Shed every step once the circulation has built the LE suction past its critical value.
+        assert res.shed[0, s > 4].all()
         # DESIGN.md: the shed-flux LEV term agrees with the impulse method to ~0.07.
         assert cn[late].mean() == pytest.approx(cn_imp[late].mean(), abs=0.12)
         assert cn[late].mean() > 0.8
@@ -113,7 +116,7 @@ def _pair_speed(sim: Simulator, gamma=None, speed=None, d=0.28, steps=200):
     """Velocity of a pair 100 m from a stationary plate, from its midpoint's displacement."""
     state = sim.initial_state(np.zeros(7))
     if speed is not None:
-        gamma = sim.inject_disturbance(state, (100.0, 0.0), math.pi / 2, d, speed)
+        gamma = sim.inject(state, Ring((100.0, 0.0), math.pi / 2, d, speed))
     else:
         state.inject_pair((100.0, 0.0), math.pi / 2, d, gamma, sim.layout.core_radius)
 
@@ -204,7 +207,11 @@ def test_merging_combines_the_two_oldest_and_caps_the_count(rule):
     before_pos = np.stack([state.wake_x[0, :n_max], state.wake_z[0, :n_max]], -1)
     before_gam = state.wake_gamma[0, :n_max].copy()
     dist_gam = state.disturbance_gamma.copy()
-    sim.rollout(state, kinematics=np.zeros((1, 7)))  # one step sheds one TEV → one merge
+    # One step sheds one TEV → one merge. The plate moves along its chord (α = 0): at rest the
+    # LE suction criterion has no airspeed to scale with.
+    still = np.zeros((1, 7))
+    still[0, 4] = 1.0
+    sim.rollout(state, kinematics=still)
     assert state.wake_count[0] == n_max
     g0, g1 = before_gam[:2]
     assert state.wake_gamma[0, 0] == pytest.approx(g0 + g1, abs=1e-15)
@@ -232,11 +239,16 @@ def test_disturbance_is_never_merged_over_a_long_flight():
 
 @pytest.mark.parametrize("center_x, removed", [(-0.0375, True), (1.0, False)])
 def test_disturbance_pair_vanishes_when_it_crosses_the_chord(center_x, removed):
-    """A pair rising under a stationary plate (chord from x = 0.0375 to -0.1125 m) dies on
-    crossing the chord line offset 2% of c below it; one passing beside the wing lives."""
+    """The paper's rule (cut: instant). A ring rising under a stationary plate (chord from
+    x = 0.0375 to -0.1125 m) dies on crossing the chord line offset 2% of c below it; one
+    passing beside the wing lives."""
     sim = _make(0.005, max_wake=200)
     state = sim.initial_state(np.zeros(7))
-    sim.inject_disturbance(state, (center_x, -0.5), math.pi / 2, 0.28, 7.5)
+    # A real ring's imposed translation carries it into the wing; the paper's self-propelled
+    # pair is turned aside by the plate's regularized field and never crosses it.
+    sim.inject(
+        state, Ring((center_x, -0.5), math.pi / 2, 0.28, 7.5, 0.021, "kelvin_ring", "instant")
+    )
     res = sim.rollout(state, kinematics=np.zeros((30, 7)), record_wake=True)
     alive = res.wake.disturbance_active[0, :, 0]
     z_mid = res.wake.z[0, :, :2].mean(axis=1)
@@ -261,3 +273,66 @@ def test_flat_plate_wing_is_the_quasi_static_formula():
     )
     assert res.alpha[0, 0] == pytest.approx(alpha)
     assert res.moment[0, 0] == 0.0 and res.shed[0, 0] == 0
+
+
+def test_cut_pair_fades_out_over_its_travel_time():
+    """cut: fade (default). Once the wing cuts it, the pair's Γ falls linearly to zero over
+    d/U, whatever the step, with Kelvin exact throughout."""
+    dt, d, u = 0.005, 0.28, 7.5
+    sim = _make(dt, max_wake=200)
+    state = sim.initial_state(np.zeros(7))
+    gamma = sim.inject(state, Ring((-0.0375, -0.5), math.pi / 2, d, u, 0.021, "kelvin_ring"))
+    res = sim.rollout(state, kinematics=np.zeros((40, 7)), record_wake=True)
+    g = res.wake.gamma[0, :, 0]
+    k = int(np.argmax(g < gamma))  # the first step after the cut
+    assert 5 < k < 30
+    ages = (np.arange(40) - (k - 1)) * dt
+    expected = gamma * np.clip(1 - ages / (d / u), 0, 1)
+    np.testing.assert_allclose(g[k - 1 :], expected[k - 1 :], atol=1e-9)
+    np.testing.assert_allclose(res.wake.gamma[0, :, 1], -g, atol=1e-12)
+    assert not res.wake.disturbance_active[0, -1, 0]
+    assert np.abs(res.total_circulation).max() < 1e-9
+
+
+def test_kelvin_ring_pair_drifts_at_the_measured_speed():
+    """A real ring (R = 0.14 m, a = 0.15 R, 7.5 m/s) has Γ ≈ 3.5 m²/s, about a quarter of the
+    paper's planarized pair; its pair self-propels at Γ/(2πd) and the drift makes up 7.5 m/s."""
+    d, a = 0.28, 0.021
+    gamma = kelvin_ring_circulation(7.5, d / 2, a)
+    assert 3.2 < gamma < 3.8
+    sim = _far_pair_sim()
+    state = sim.initial_state(np.zeros(7))
+    sim.inject(state, Ring((100.0, 0.0), math.pi / 2, d, 7.5, a, "kelvin_ring"))
+    z0 = state.disturbance_z[0, :2].mean()
+    sim.rollout(state, kinematics=np.zeros((200, 7)))
+    assert (state.disturbance_z[0, :2].mean() - z0) / (200 * sim.dt) == pytest.approx(7.5, rel=1e-3)
+
+
+@pytest.mark.parametrize("rule, band", [("convective", (-0.03, 0.03)), ("fixed", (-0.40, -0.25))])
+def test_wagner_at_the_planners_step(rule, band):
+    """At U·Δt/c = 0.47 (7 m/s, 10 ms, c = 0.15 m) the convective shed position keeps the
+    Wagner lift within a few % at s = 2–4; the paper's fixed 0.02c offset loses a third."""
+    from vpm_taichi import theory
+
+    s, cn, _, _ = impulsive_run(GLIDER, 5.0, 20, 0.02, 0.47, s_end=4.5, shed_offset=rule)
+    a = math.radians(5.0)
+    ratio = cn / (2 * math.pi * math.sin(a) * math.cos(a))
+    sel = (s >= 2) & (s <= 4)
+    err = np.array([ratio[i] / theory.wagner(s[i]) - 1 for i in np.where(sel)[0]])
+    assert band[0] < err.min() and err.max() < band[1], err
+
+
+@pytest.mark.parametrize("alpha_deg, sheds", [(13.0, "never"), (17.0, "late"), (25.0, "at once")])
+def test_lev_sheds_once_the_le_suction_passes_that_of_the_steady_plate_at_alpha_crit(
+    alpha_deg, sheds
+):
+    """Suction criterion, α_crit = 15°: the circulation builds up as Wagner's φ(s), so a plate
+    started at 17° reaches the critical LE suction only after s ≈ 10; at 25° at once."""
+    s, _, res, _ = _impulsive(alpha_deg, 20, 0.02, 0.05, s_end=30, alpha_crit_deg=15.0)
+    shed = res.shed[0] != 0
+    if sheds == "never":
+        assert not shed.any()
+    else:
+        first = s[np.argmax(shed)]
+        assert (first > 5) if sheds == "late" else (first < 2)
+        assert shed[s > first + 2].mean() > 0.9

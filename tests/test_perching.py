@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 
 from cli import app
 from vpm_taichi.glider import GliderParams
-from vpm_taichi.model import VPMParams
+from vpm_taichi.model import Ring, VPMParams
 from vpm_taichi.perching import PerchPlanner, PerchSettings, Plan, RingEvent, position_error
 from vpm_taichi.planner import MPPIConfig
 from vpm_taichi.rollout import Simulator
@@ -44,7 +44,7 @@ def test_mppi_lowers_the_perch_cost_from_iteration_to_iteration():
 def test_rollouts_inject_the_ring_at_its_step():
     planner = _make()
     base = planner.sim.initial_state(X0)
-    ring = RingEvent(30, (2.0, -1.0), math.pi / 2, 0.28, 7.5)
+    ring = RingEvent(30, Ring((2.0, -1.0), math.pi / 2, 0.28, 7.5))
     u = np.tile(_pull_up(60), (2, 1))
     with_ring = planner.rollouts(base, u, ring)
     without = planner.rollouts(base, u, None)

@@ -7,7 +7,7 @@ import pytest
 
 from vpm_taichi import reference
 from vpm_taichi.glider import GliderParams
-from vpm_taichi.model import VPMParams
+from vpm_taichi.model import Ring, VPMParams
 from vpm_taichi.rollout import Simulator
 
 
@@ -20,8 +20,8 @@ def _flight(batch: int, steps: int, seed: int, pull: float = -4.0):
     return x0, u
 
 
-def _pair(sim, state, center):
-    sim.inject_disturbance(state, center, math.pi / 2, 0.28, 7.5)
+def _pair(sim, state, center, **ring):
+    sim.inject(state, Ring(center, math.pi / 2, 0.28, 7.5, 0.03, **ring))
 
 
 @pytest.mark.parametrize("merge_rule", ["weighted", "mean"])
@@ -53,18 +53,18 @@ def test_kernel_matches_numpy_reference_over_100_steps(merge_rule):
 
 
 def test_at_planner_step_kernel_differs_from_reference_only_by_roundoff_sensitivity():
-    """At Δt = 0.01 s, with a pair cut by the wing, the reference perturbed by 1e-15 m/s in ẋ₀
-    drifts from itself in 100 steps; the kernel stays within that envelope (10×)."""
+    """At Δt = 0.01 s, with the paper's pair blowing on the wing, the reference perturbed by
+    1e-15 m/s in ẋ₀ drifts from itself in 100 steps; the kernel stays within that envelope
+    (10×). The kernel's Woodbury-corrected solve meets the reference's direct one."""
     sim = Simulator(GliderParams(), VPMParams(max_wake=30), 0.01)
     x0, u = _flight(6, 100, seed=4)
     states = [sim.initial_state(x) for x in (x0, x0 + [0, 0, 0, 0, 1e-15, 0, 0], x0)]
     for s in states:
-        _pair(sim, s, (0.2, -0.3))
+        _pair(sim, s, (0.6, -0.3))
     base = reference.rollout(sim, states[0], u)
     nudged = reference.rollout(sim, states[1], u)
     kernel = sim.rollout(states[2], u)
-    assert (states[0].disturbance_active[:, 0] == 0).any()  # the cut happened
-    np.testing.assert_array_equal(states[0].disturbance_active, states[2].disturbance_active)
+    assert np.abs(base.force).max() > 5.0  # the pair's gust: the flight alone stays under 3 N
     envelope = np.abs(base.traj - nudged.traj).max()
     assert 1e-13 < envelope < 1e-6
     assert np.abs(kernel.traj - base.traj).max() < 10 * envelope

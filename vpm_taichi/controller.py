@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .model import Ring
 from .perching import PerchPlanner, Plan
 from .planner import shift
 from .rollout import BatchState, FeedbackLaw, Simulator
@@ -182,13 +183,9 @@ class NMPC:
         self.mean, self.mean_start = reply.mean, reply.start_step
         return True
 
-    def inject_ring(
-        self, center, direction: float, separation: float, speed: float, core_radius: float
-    ) -> None:
+    def inject_ring(self, ring: Ring) -> None:
         """The detected ring enters the controller's vortex model (compensated condition)."""
-        self.model.inject_disturbance(
-            self.vortex, center, direction, separation, speed, core_radius
-        )
+        self.model.inject(self.vortex, ring)
 
 
 def _planner_main(conn, mission_data: dict, threads: int | None, iterations: int) -> None:

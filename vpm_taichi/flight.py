@@ -318,13 +318,7 @@ class _Flight:
             if self.trigger.update(t, p):
                 log.trigger_t = t
                 if self.condition == "compensated" and d is not None:
-                    c = (
-                        d.sensor_position[0] + d.offset_from_sensor[0],
-                        d.sensor_position[1] + d.offset_from_sensor[1],
-                    )
-                    self.nmpc.inject_ring(
-                        c, math.radians(d.direction_deg), d.separation, d.speed, d.core_radius
-                    )
+                    self.nmpc.inject_ring(d.detected_ring())
                     log.injected_t = t
         if (
             self.condition == ORACLE
@@ -332,8 +326,7 @@ class _Flight:
             and world.fired
             and not self.oracle_done
         ):
-            r = world.ring
-            self.nmpc.inject_ring(r.center, r.direction, r.separation, r.speed, r.core_radius)
+            self.nmpc.inject_ring(world.ring.ring)
             self.oracle_done, log.injected_t = True, t
 
     def replan(self, t: float, x_hat: np.ndarray) -> None:

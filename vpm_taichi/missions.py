@@ -15,7 +15,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from .glider import GliderParams
-from .model import VPMParams
+from .model import Ring, VPMParams
 
 MISSIONS_DIR = Path(__file__).resolve().parent.parent / "missions"
 
@@ -57,6 +57,9 @@ class ModelSection(_Strict):
     wing: Literal["vpm", "flat_plate"] = "vpm"
     bound_vortices: Annotated[int, Field(ge=2, le=200)] = 20
     core_radius_chords: Annotated[float, Field(gt=0, le=0.5)] = 0.02
+    shed_offset: Literal["convective", "fixed"] = "convective"
+    shed_fraction: Annotated[float, Field(gt=0, le=1)] = 0.25
+    shed_floor_chords: Annotated[float, Field(gt=0, le=0.5)] = 0.005
     shed_offset_chords: Annotated[float, Field(gt=0, le=0.5)] = 0.02
     decay_rate: Annotated[float, Field(ge=0, lt=1)] = 0.2
     alpha_crit_deg: Annotated[float, Field(ge=0, le=90)] = 15.0
@@ -69,6 +72,9 @@ class ModelSection(_Strict):
         return VPMParams(
             bound_vortices=self.bound_vortices,
             core_radius_chords=self.core_radius_chords,
+            shed_offset=self.shed_offset,
+            shed_fraction=self.shed_fraction,
+            shed_floor_chords=self.shed_floor_chords,
             shed_offset_chords=self.shed_offset_chords,
             decay_rate=self.decay_rate,
             alpha_crit=math.radians(self.alpha_crit_deg),
@@ -116,12 +122,35 @@ class DisturbanceSection(_Strict):
     speed: Annotated[float, Field(gt=0, le=50)] = 7.5
     separation: Annotated[float, Field(gt=0, le=5)] = 0.28
     core_radius: Annotated[float, Field(gt=0, le=1)] = 0.03  # a ring's core: ~10% of d
+    ring_model: Literal["paper_pair", "kelvin_ring"] = "paper_pair"  # see model.ring_pair
+    cut: Literal["fade", "instant"] = "fade"  # cut by the wing: fade over d/U, or the paper's
     center: tuple[float, float] = (2.5, -2.5)
     direction_deg: float = 90.0
     inject_time: Annotated[float, Field(ge=0)] = 0.05
     sensor_position: tuple[float, float] = (2.5, -2.0)
     sensor_facing_deg: float = -90.0  # the sensor's outward normal (here: facing down)
     offset_from_sensor: tuple[float, float] = (0.0, -0.225)  # `vpm fly --characterize`
+
+    def ring(self, center: tuple[float, float] | None = None) -> Ring:
+        """The ring as the model takes it, centred at `center` (default: where it is fired)."""
+        return Ring(
+            center=tuple(self.center if center is None else center),
+            direction=math.radians(self.direction_deg),
+            separation=self.separation,
+            speed=self.speed,
+            core_radius=self.core_radius,
+            model=self.ring_model,
+            cut=self.cut,
+        )
+
+    def detected_ring(self) -> Ring:
+        """The ring where the pressure trigger puts it: sensor + characterized offset."""
+        return self.ring(
+            (
+                self.sensor_position[0] + self.offset_from_sensor[0],
+                self.sensor_position[1] + self.offset_from_sensor[1],
+            )
+        )
 
 
 State7 = tuple[float, float, float, float, float, float, float]

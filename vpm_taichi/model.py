@@ -7,6 +7,24 @@ s_j = (j + ½)·c/N_b, the LEV shed at s = -δ and the TEV at s = c + δ. The pl
 the shed positions fixed in the body frame, so the influence matrix 𝒦 (paper Eq. system) is
 constant: it is inverted once per shedding mode on the host (float64), never per step.
 
+Where the shed vortices go (`VPMParams.shed_offset`): the paper sheds at fixed offsets ±δ along
+e_t, which keeps 𝒦 constant but does not converge in Δt: the vortex shed in one step stands
+for a sheet as long as the flow's travel past the edge over the step, 0.47 c at the planner's
+7 m/s and 10 ms, not 0.02 c. The default "convective" rule puts it at a fraction (0.25, Katz &
+Plotkin's 0.2–0.3) of that travel, Δt·ṽ_edge, downstream of the edge, per instance and per
+step, for the TEV and the LEV; the kernel then corrects the constant inverse built with the
+fixed offsets by a rank-2 (Woodbury) update of the two moved columns (`rollout_kernels`).
+Measured against Wagner at U·Δt/c = 0.47 this takes the error at s = 2 from −34% to a few %.
+
+When the LE sheds (`VPMParams.lev_criterion`): the paper sheds the full LEV while |α| > α_crit
+and none below. That on/off switch chatters about α_crit and the chatter depends on Δt (the
+open-loop perch at 10 and 2.5 ms parted by 20 cm). The default "suction" criterion is the
+leading-edge suction parameter of Ramesh et al. (2014) in discrete form: the flow stays
+attached while the first bound vortex, the discrete LE singularity, is below its critical
+strength Γ_b1,crit = LESP_crit·|v_w|·l_b, and above it the LEV is just strong enough to hold
+Γ_b1 there. LESP_crit is that of the steady plate at α_crit (`lesp_critical`), so α_crit
+keeps its meaning, and the shed LEV grows continuously from zero.
+
 Unknowns are ordered [Γ_b1 … Γ_bNb, Γ_LEV, Γ_TEV], right-hand sides [c_1 … c_Nc, Kelvin].
 Below α_crit the LEV unknown and the LE no-through-flow row are dropped (attached flow,
 leading-edge singularity allowed); the padded inverse then has a zero LEV row and a zero
@@ -16,13 +34,15 @@ LE column, so the kernel applies either mode with the same mat-vec.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
 
-#: Shedding modes: index into the stacked inverse influence matrices.
-ATTACHED, SEPARATED = 0, 1
+#: Shedding modes: index into the stacked inverse influence matrices. SEPARATED sheds the LEV
+#: that makes the flow leave the LE smoothly (the paper's, above α_crit); SUCTION sheds the
+#: LEV that holds the LE suction at its critical value (row 0: Γ_b1 = ±Γ_b1,crit).
+ATTACHED, SEPARATED, SUCTION = 0, 1, 2
 
 
 @dataclass(frozen=True)
@@ -31,9 +51,15 @@ class VPMParams:
 
     bound_vortices: int = 20  # N_b
     core_radius_chords: float = 0.02  # r_c / c, regularized kernel core
-    shed_offset_chords: float = 0.02  # δ_s / c, LEV/TEV offset from the edges
+    shed_offset: Literal["convective", "fixed"] = "convective"  # see the module docstring
+    shed_fraction: float = 0.25  # convective: fraction of the flow's travel past the edge
+    shed_floor_chords: float = 0.005  # convective: least distance from the edge / c
+    shed_cap_chords: float = 0.25  # convective: largest distance / c (far shed vortices
+    # barely touch the plate, and LEV and TEV then trade huge opposite Γ for Kelvin)
+    shed_offset_chords: float = 0.02  # δ_s / c: the paper's fixed offset (and 𝒦₀'s columns)
     decay_rate: float = 0.2  # γ [1/s], Γ ← Γ e^{-γ Δt}
-    alpha_crit: float = math.radians(15.0)  # LEV shed while |α| > α_crit [rad]
+    alpha_crit: float = math.radians(15.0)  # LEV shedding onset (steady α) [rad]
+    lev_criterion: Literal["suction", "alpha"] = "suction"  # see the module docstring
     max_wake: int = 60  # N_w,max, merge the two oldest beyond it
     merge_rule: Literal["weighted", "mean"] = "weighted"  # |Γ|-weighted centroid or paper mean
     ref_chord_fraction: float = 0.25  # wing reference point x_w, as a fraction of c from the LE
@@ -104,16 +130,39 @@ def influence_matrix(layout: PlateLayout, shed_lev: bool) -> np.ndarray:
 
 
 def inverse_influence(layout: PlateLayout) -> np.ndarray:
-    """Stacked, padded inverses (2, N_b+2, N_b+2) for [ATTACHED, SEPARATED] (float64)."""
+    """Stacked, padded inverses (3, N_b+2, N_b+2) for [ATTACHED, SEPARATED, SUCTION]
+    (float64)."""
     nb = len(layout.bound)
     m = nb + 2
-    out = np.zeros((2, m, m))
-    out[SEPARATED] = np.linalg.inv(influence_matrix(layout, shed_lev=True))
+    out = np.zeros((3, m, m))
+    separated = influence_matrix(layout, shed_lev=True)
+    out[SEPARATED] = np.linalg.inv(separated)
+    suction = separated.copy()
+    suction[0] = 0.0
+    suction[0, 0] = 1.0  # row 0 prescribes Γ_b1
+    out[SUCTION] = np.linalg.inv(suction)
     inv_attached = np.linalg.inv(influence_matrix(layout, shed_lev=False))
     keep_unknowns = [*range(nb), nb + 1]  # no LEV
     keep_rows = list(range(1, m))  # no LE collocation row
     out[ATTACHED][np.ix_(keep_unknowns, keep_rows)] = inv_attached
     return out
+
+
+def lesp_critical(layout: PlateLayout, alpha_crit: float) -> float:
+    """LESP_crit = Γ_b1 / (U l_b) of the steady plate at α_crit with attached flow: no-through-
+    flow at the collocation points behind the LE, the starting vortex at infinity."""
+    at = lambda s: np.array([-s, 0.0])  # noqa: E731  (θ = 0: e_t = (-1, 0), n = (0, 1))
+    normal = np.array([0.0, 1.0])
+    a = np.array(
+        [
+            [_induced_np(at(p), at(s), None) @ normal for s in layout.bound]
+            for p in layout.collocation[1:]
+        ]
+    )
+    # Unit speed at α: the plate moves along (cos α, -sin α), the air past it at -(that).
+    rhs = np.full(len(layout.bound), -math.sin(alpha_crit))
+    gamma = np.linalg.solve(a, rhs)
+    return abs(gamma[0]) / layout.panel_length
 
 
 def pair_strength_from_speed(speed: float, separation: float, core_radius: float) -> float:
@@ -122,6 +171,60 @@ def pair_strength_from_speed(speed: float, separation: float, core_radius: float
     Each vortex moves the other at Γ d / (2π √(r_c⁴ + d⁴)); point vortices give Γ/(2πd).
     """
     return 2.0 * math.pi * speed * math.sqrt(core_radius**4 + separation**4) / separation
+
+
+RingModel = Literal["paper_pair", "kelvin_ring"]
+CutRule = Literal["none", "fade", "instant"]
+
+
+def kelvin_ring_circulation(speed: float, radius: float, core_radius: float) -> float:
+    """Γ of a thin-cored vortex ring of radius R and core a that translates at `speed`
+    (Kelvin: U = Γ/(4πR)·(ln(8R/a) − 1/4))."""
+    return 4.0 * math.pi * radius * speed / (math.log(8.0 * radius / core_radius) - 0.25)
+
+
+def ring_pair(
+    model: RingModel, cut: CutRule, speed: float, separation: float, core_radius: float
+) -> tuple[float, float, float]:
+    """(Γ, drift, fade time) of the planar pair that stands for a ring of diameter d
+    translating at `speed`.
+
+    "paper_pair": the paper's planarization, Γ such that the pair self-propels at `speed`
+    (≈ 2πU·d: 13 m²/s for 7.5 m/s and 0.28 m), no drift. "kelvin_ring": a real ring's Γ
+    (`kelvin_ring_circulation` with R = d/2 and core a = r_c: ≈ 3.5 m²/s for a = 0.15 R);
+    the plane lacks the ring's curvature, so such a pair self-propels at only Γ/(2πd), and
+    the rest of the measured speed is imposed as a drift. Cut by the wing, the pair "fade"s
+    out over the time it takes to travel its own separation (d/U), a physical time rather
+    than one step; "instant" removes it at once (the paper).
+    """
+    if model == "paper_pair":
+        gamma = pair_strength_from_speed(speed, separation, core_radius)
+        drift = 0.0
+    else:
+        gamma = kelvin_ring_circulation(speed, separation / 2.0, core_radius)
+        induced = gamma * separation / (2.0 * math.pi * math.sqrt(core_radius**4 + separation**4))
+        drift = speed - induced
+    fade = {"none": -1.0, "fade": separation / speed, "instant": 0.0}[cut]
+    return gamma, drift, fade
+
+
+@dataclass(frozen=True)
+class Ring:
+    """A vortex ring fired at the glider, as the model sees it: its characterization (speed,
+    diameter d = the pair's separation, core), where its centre is and where it travels
+    (`direction` [rad]), and how it is planarized (`ring_pair`)."""
+
+    center: tuple[float, float]
+    direction: float
+    separation: float
+    speed: float
+    core_radius: float | None = None  # None: the wake's
+    model: RingModel = "paper_pair"
+    cut: CutRule = "fade"
+
+    def at(self, center: tuple[float, float]) -> Ring:
+        """The same ring with its centre at `center`."""
+        return replace(self, center=(float(center[0]), float(center[1])))
 
 
 def pair_positions(

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .glider import NX, X, Z
+from .model import Ring
 from .planner import MPPI, MPPIConfig, MPPIResult, terminal_cost
 from .policy import LinearModel, applied_rates, finite_difference, fit_least_squares, tvlqr
 from .rollout import BatchState, FeedbackLaw, RolloutResult, Simulator, concat
@@ -23,14 +24,10 @@ from .rollout import BatchState, FeedbackLaw, RolloutResult, Simulator, concat
 
 @dataclass(frozen=True)
 class RingEvent:
-    """A disturbance pair injected `step` steps after the plan's start (paper §V)."""
+    """A ring injected `step` steps after the plan's start (paper §V)."""
 
     step: int
-    center: tuple[float, float]
-    direction: float  # rad
-    separation: float  # m
-    speed: float  # m/s
-    core_radius: float | None = None  # m; None: the wake's
+    ring: Ring
 
 
 @dataclass(frozen=True)
@@ -140,9 +137,7 @@ class PerchPlanner:
         if cut is None:
             return self.sim.rollout(state, u, feedback=feedback)
         first = self.sim.rollout(state, u[:, :cut], feedback=feedback) if cut > 0 else None
-        self.sim.inject_disturbance(
-            state, ring.center, ring.direction, ring.separation, ring.speed, ring.core_radius
-        )
+        self.sim.inject(state, ring.ring)
         fb = None if feedback is None else feedback.shifted(cut)
         second = self.sim.rollout(state, u[:, cut:], feedback=fb)
         return second if first is None else concat([first, second])
@@ -218,14 +213,7 @@ class PerchPlanner:
         state = base.tile(1)
         for k in range(len(u_nom)):
             if ring is not None and ring.step == k:
-                self.sim.inject_disturbance(
-                    state,
-                    ring.center,
-                    ring.direction,
-                    ring.separation,
-                    ring.speed,
-                    ring.core_radius,
-                )
+                self.sim.inject(state, ring.ring)
             states.append(state.copy())
             self.sim.rollout(state, u_nom[None, k : k + 1])
 
@@ -383,14 +371,7 @@ def ring_from(disturbance, dt: float, start_time: float = 0.0) -> RingEvent | No
     """The mission's ring as an event relative to a plan starting at `start_time` [s]."""
     if disturbance is None:
         return None
-    return RingEvent(
-        step=int(round((disturbance.inject_time - start_time) / dt)),
-        center=tuple(disturbance.center),
-        direction=math.radians(disturbance.direction_deg),
-        separation=disturbance.separation,
-        speed=disturbance.speed,
-        core_radius=disturbance.core_radius,
-    )
+    return RingEvent(int(round((disturbance.inject_time - start_time) / dt)), disturbance.ring())
 
 
 def position_error(traj: np.ndarray, target: np.ndarray) -> np.ndarray:

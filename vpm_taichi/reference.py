@@ -11,8 +11,16 @@ from __future__ import annotations
 import numpy as np
 
 from .glider import NX, PHI, THETA, THETADOT, XDOT, ZDOT, GliderParams, X, Z
-from .model import SEPARATED, inverse_influence
+from .model import lesp_critical
 from .rollout import BatchState, RolloutResult, Simulator
+from .rollout_kernels import (
+    MAX_SUBSTEPS,
+    PAIR_AGE,
+    PAIR_DRIFT_X,
+    PAIR_FADE,
+    PAIR_GAMMA,
+    SUBSTEP_FRACTION,
+)
 
 INV_2PI = 1.0 / (2.0 * np.pi)
 
@@ -35,11 +43,56 @@ def free_velocity(points: np.ndarray, vort: np.ndarray) -> np.ndarray:
     return (f[..., None] * rot90(d)).sum(2) * INV_2PI
 
 
-def bound_velocity(points: np.ndarray, bound: np.ndarray, gamma: np.ndarray, floor2: float):
-    """Velocity (B, N, 2) at points of the bound vortices at bound (B, N_b, 2), singular kernel."""
+def bound_velocity(points: np.ndarray, bound: np.ndarray, gamma: np.ndarray, core4: np.ndarray):
+    """Velocity (B, N, 2) at free vortices (B, N, 2) of cores core4 = r_c⁴ (B, N) from the
+    bound vortices at bound (B, N_b, 2), regularized by each target's core."""
     d = points[:, :, None, :] - bound[:, None, :, :]
-    f = gamma[:, None, :] / np.maximum((d * d).sum(-1), floor2)
+    r2 = (d * d).sum(-1)
+    f = gamma[:, None, :] / np.sqrt(core4[:, :, None] + r2 * r2)
     return (f[..., None] * rot90(d)).sum(2) * INV_2PI
+
+
+def unit_velocity(points: np.ndarray, sources: np.ndarray, core4: float | None) -> np.ndarray:
+    """Velocity (B, N, S, 2) at points (B, N, 2) of unit vortices at sources (B, S, 2),
+    regularized with core4 = r_c⁴ or singular (None)."""
+    d = points[:, :, None, :] - sources[:, None, :, :]
+    r2 = (d * d).sum(-1)
+    denom = r2 if core4 is None else np.sqrt(core4 + r2 * r2)
+    return rot90(d) / denom[..., None] * INV_2PI
+
+
+def surface_system(rc, rb, pos_lev, pos_tev, normal, core4) -> np.ndarray:
+    """The full system 𝒦 (B, M, M) in world coordinates: rows the no-through-flow at the
+    collocation points rc (B, N_c, 2) and Kelvin; columns the bound vortices rb (B, N_b, 2)
+    (singular), the LEV and the TEV at pos_lev, pos_tev (B, 2) (regularized)."""
+    n = normal[:, None, None, :]
+    cols = [(unit_velocity(rc, rb, None) * n).sum(-1)]
+    for pos in (pos_lev, pos_tev):
+        cols.append((unit_velocity(rc, pos[:, None, :], core4) * n).sum(-1))
+    k = np.concatenate(cols, axis=2)
+    return np.concatenate([k, np.ones((k.shape[0], 1, k.shape[2]))], axis=1)
+
+
+def solve_surface(k: np.ndarray, rhs: np.ndarray, row0: np.ndarray, rhs0: np.ndarray):
+    """Solve 𝒦 Γ = b with row 0 replaced by the unit row `row0` (B,) (an unknown's index:
+    the LEV's forces Γ_LEV = 0, i.e. attached flow; Γ_b1's prescribes the LE suction) where
+    row0 ≥ 0, with right-hand side rhs0 there."""
+    k, rhs = k.copy(), rhs.copy()
+    sel = np.where(row0 >= 0)[0]
+    k[sel, 0] = 0.0
+    k[sel, 0, row0[sel]] = 1.0
+    rhs[sel, 0] = rhs0[sel]
+    return np.linalg.solve(k, rhs[..., None])[..., 0]
+
+
+def disturbance_velocity(x, tau, src, src_vel, gamma, core4):
+    """Velocity (B, N, 2) at x (B, N, 2) of the disturbance vortices src (B, S, 2) moved by
+    tau (B, N) times their velocity src_vel, and the squared distances (core² added) to each
+    (B, N, S)."""
+    d = x[:, :, None, :] - (src[:, None] + tau[:, :, None, None] * src_vel[:, None])
+    r2 = (d * d).sum(-1)
+    f = gamma[:, None, :] / np.sqrt(core4[:, None, :] + r2 * r2)
+    return (f[..., None] * rot90(d)).sum(2) * INV_2PI, r2 + np.sqrt(core4)[:, None]
 
 
 def on_plate(r_le: np.ndarray, e_t: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -114,19 +167,20 @@ def rollout(
     steps = kinematics.shape[-2] if kinematics is not None else np.shape(elevator_rate)[-1]
     u = np.broadcast_to(0.0 if elevator_rate is None else elevator_rate, (n, steps))
     ft = state.glider.dtype
-    kinv = inverse_influence(lay).astype(ft)
+    lesp = lesp_critical(lay, vpm.alpha_crit)
     nb, n_pairs = vpm.bound_vortices, state.disturbance_active.shape[1]
     w0 = 2 * n_pairs
     slot = np.arange(state.vortices.shape[2])
     rows = np.arange(n)
-    floor2 = lay.core_radius**2
+    core4 = lay.core_radius**4
     decay = ft.type(np.exp(-vpm.decay_rate * dt))
-    xg, gb, vort, nw, dact = (
+    xg, gb, vort, nw, dact, pairs = (
         state.glider,
         state.gamma_bound,
         state.vortices,
         state.wake_count,
         state.disturbance_active,
+        state.pairs,
     )
     res = {
         k: np.zeros(shape, ft)
@@ -159,25 +213,47 @@ def rollout(
         f_w, m_w, shed = np.zeros((n, 2)), np.zeros(n), np.zeros(n, bool)
 
         if vpm.wing_model == "vpm":
-            shed = np.abs(alpha) > vpm.alpha_crit
             vort[:, 2, w0:] *= decay
             free_total = vort[:, 2].sum(1)
-            # No-through-flow at the collocation points plus Kelvin, Γ_S = 𝒦⁻¹ b.
+            # No-through-flow at the collocation points plus Kelvin.
             rc = on_plate(r_le, e_t, lay.collocation)
             v = free_velocity(rc, vort) - plate_velocity(rc, r_ref, v_ref, w)
             rhs = np.concatenate([-(v * normal[:, None]).sum(-1), -free_total[:, None]], 1)
-            gam_s = np.einsum("bij,bj->bi", kinv[np.where(shed, SEPARATED, 0)], rhs)
+            # Shed positions along the chord's extension: fixed, or a fraction of the flow's
+            # travel past the edge over the step.
+            s_lev, s_tev = np.full(n, lay.lev), np.full(n, lay.tev)
+            if vpm.shed_offset == "convective":
+                frac, c = vpm.shed_fraction * dt, gp.chord
+                lo, hi = vpm.shed_floor_chords * c, vpm.shed_cap_chords * c
+                s_lev = -np.clip(frac * np.linalg.norm(v[:, 0], axis=-1), lo, hi)
+                s_tev = c + np.clip(frac * np.linalg.norm(v[:, -1], axis=-1), lo, hi)
+            pos_lev = r_le + s_lev[:, None] * e_t
+            pos_tev = r_le + s_tev[:, None] * e_t
+            rb = on_plate(r_le, e_t, lay.bound)
+            k_sys = surface_system(rc, rb, pos_lev, pos_tev, normal, core4)
+            no_lev = np.full(n, nb)  # row 0 → Γ_LEV = 0
+            if vpm.lev_criterion == "alpha":
+                shed = np.abs(alpha) > vpm.alpha_crit
+                gam_s = solve_surface(k_sys, rhs, np.where(shed, -1, no_lev), np.zeros(n))
+            else:
+                gam_s = solve_surface(k_sys, rhs, no_lev, np.zeros(n))
+                g_crit = lesp * np.linalg.norm(v_ref, axis=-1) * lay.panel_length
+                shed = np.abs(gam_s[:, 0]) > g_crit
+                held = solve_surface(k_sys, rhs, np.zeros(n, int), np.sign(gam_s[:, 0]) * g_crit)
+                gam_s = np.where(shed[:, None], held, gam_s)
             g_lev = gam_s[:, nb]
             # Shed LEV (where separated) and TEV into the next free wake slots.
-            for mask, s_shed, g_shed in ((shed, lay.lev, g_lev), (None, lay.tev, gam_s[:, nb + 1])):
+            for mask, pos_shed, g_shed in (
+                (shed, pos_lev, g_lev),
+                (None, pos_tev, gam_s[:, nb + 1]),
+            ):
                 sel = rows if mask is None else rows[mask]
-                pos = r_le[sel] + s_shed * e_t[sel]
+                pos = pos_shed[sel]
                 vort[sel, 0, w0 + nw[sel]] = pos[:, 0]
                 vort[sel, 1, w0 + nw[sel]] = pos[:, 1]
                 vort[sel, 2, w0 + nw[sel]] = g_shed[sel]
                 nw[sel] += 1
             # Unsteady Bernoulli loads at the bound vortices.
-            rb = on_plate(r_le, e_t, lay.bound)
             v = free_velocity(rb, vort) - plate_velocity(rb, r_ref, v_ref, w)
             vt = (v * e_t[:, None]).sum(-1)
             g_new = gam_s[:, :nb]
@@ -192,22 +268,58 @@ def rollout(
             imp_b = (g_new[..., None] * np.stack([rb[..., 1], -rb[..., 0]], -1)).sum(1)
             imp_f = (vort[:, 2, :, None] * np.stack([vort[:, 1], -vort[:, 0]], -1)).sum(1)
             res["impulse"][:, t] = imp_b + imp_f
-            # Velocities of the free vortices, then the disturbance cut, then convection.
+            # Velocities of the free vortices (plus a pair's drift), the cut and fade of the
+            # disturbance pairs, then convection.
             pts = np.moveaxis(vort[:, :2], 1, 2)
-            vel = free_velocity(pts, vort) + bound_velocity(pts, rb, g_new, floor2)
+            vel = free_velocity(pts, vort) + bound_velocity(pts, rb, g_new, vort[:, 3])
+            vel[:, :w0] += np.repeat(pairs[:, :, PAIR_DRIFT_X : PAIR_DRIFT_X + 2], 2, axis=1)
             q1 = r_le - 0.02 * gp.chord * normal
             q2 = q1 + gp.chord * e_t
             for q in range(n_pairs):
                 old_a, old_b = pts[:, 2 * q], pts[:, 2 * q + 1]
                 new_a, new_b = old_a + dt * vel[:, 2 * q], old_b + dt * vel[:, 2 * q + 1]
                 mid_old, mid_new = 0.5 * (old_a + old_b), 0.5 * (new_a + new_b)
-                cut = (dact[:, q] != 0) & (
-                    segments_cross(new_a, new_b, q1, q2) | segments_cross(mid_old, mid_new, q1, q2)
+                crossed = segments_cross(new_a, new_b, q1, q2) | segments_cross(
+                    mid_old, mid_new, q1, q2
                 )
-                dact[cut, q] = 0
-                vort[cut, 2, 2 * q : 2 * q + 2] = 0.0
+                live_q = dact[:, q] != 0
+                age = pairs[:, q, PAIR_AGE]
+                crossed &= pairs[:, q, PAIR_FADE] >= 0
+                age = np.where(age >= 0, age + dt, np.where(crossed, 0.0, age))
+                pairs[live_q, q, PAIR_AGE] = age[live_q]
+                cut = live_q & (age >= 0)
+                fade = pairs[:, q, PAIR_FADE]
+                left = np.where(
+                    fade > 0, np.maximum(0.0, 1.0 - age / np.where(fade > 0, fade, 1)), 0
+                )
+                g_left = left * pairs[:, q, PAIR_GAMMA]
+                vort[cut, 2, 2 * q] = g_left[cut]
+                vort[cut, 2, 2 * q + 1] = -g_left[cut]
+                dact[cut & (left <= 0), q] = 0
             live = slot[None, :] < (w0 + nw)[:, None]
-            vort[:, :2] += np.where(live[:, None, :], np.moveaxis(vel, 2, 1) * dt, 0.0)
+            new_pts = pts + np.where(live[..., None], vel * dt, 0.0)
+            # Wake vortices near a live disturbance vortex: midpoint sub-steps through its field.
+            if w0 > 0:
+                src = (pts[:, :w0], vel[:, :w0], vort[:, 2, :w0], vort[:, 3, :w0])
+
+                wake = live & (slot[None, :] >= w0) & (dact != 0).any(1)[:, None]
+                v_dist, near2 = disturbance_velocity(pts, np.zeros(pts.shape[:2]), *src)
+                near2 = np.where(src[2][:, None, :] != 0, near2, np.inf).min(-1)
+                ratio = np.sqrt((v_dist * v_dist).sum(-1) * dt * dt / near2) / SUBSTEP_FRACTION
+                n_sub = np.where(wake, np.minimum(np.ceil(ratio), MAX_SUBSTEPS), 1).astype(int)
+                sub = n_sub > 1
+                if sub.any():
+                    v_rest = vel - v_dist
+                    h = dt / n_sub
+                    pos = pts.copy()
+                    for k in range(n_sub.max()):
+                        on = (k < n_sub) & sub
+                        v1, _ = disturbance_velocity(pos, k * h, *src)
+                        mid = pos + 0.5 * h[..., None] * (v_rest + v1)
+                        v2, _ = disturbance_velocity(mid, (k + 0.5) * h, *src)
+                        pos = np.where(on[..., None], pos + h[..., None] * (v_rest + v2), pos)
+                    new_pts = np.where(sub[..., None], pos, new_pts)
+            vort[:, :2] = np.moveaxis(new_pts, 2, 1)
             # Merge the two oldest wake vortices while over N_w,max.
             while (over := nw > vpm.max_wake).any():
                 m = rows[over]

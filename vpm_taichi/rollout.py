@@ -16,10 +16,12 @@ from . import rollout_kernels as K
 from .glider import NX, GliderParams
 from .model import (
     PlateLayout,
+    Ring,
     VPMParams,
     inverse_influence,
+    lesp_critical,
     pair_positions,
-    pair_strength_from_speed,
+    ring_pair,
 )
 from .rollout_kernels import LANES, rollout_kernel_for
 from .runtime import runtime_dtype, runtime_fp, runtime_is_cpu
@@ -58,8 +60,10 @@ class BatchState:
     the core r_c⁴ [m⁴] (views `vortex_x`, `vortex_z`, `vortex_gamma`), over P ≥ 2D + C slots:
     [0, 2D) the disturbance pairs (pair q at 2q (+Γ) and 2q+1 (-Γ), Γ = 0 once removed),
     [2D, 2D + wake_count) the wake, oldest first, and Γ = 0 beyond; wake_count (B,);
-    disturbance_active (B, D). The `wake_*` and `disturbance_*` properties are views into
-    the slot ranges.
+    disturbance_active (B, D); pairs (B, D, 5): each pair's imposed drift velocity (x, z)
+    [m/s], strength Γ₀ [m²/s], time since the wing cut it [s] (< 0: not cut) and fade time
+    [s] (columns `PAIR_*` of the kernel). The `wake_*` and `disturbance_*` properties are
+    views into the slot ranges.
     """
 
     glider: np.ndarray
@@ -67,6 +71,7 @@ class BatchState:
     vortices: np.ndarray
     wake_count: np.ndarray
     disturbance_active: np.ndarray
+    pairs: np.ndarray
 
     @classmethod
     def initial(
@@ -87,6 +92,14 @@ class BatchState:
             ),
             wake_count=np.zeros(n, np.int32),
             disturbance_active=np.zeros((n, d), np.int32),
+            pairs=np.concatenate(
+                [
+                    np.zeros((n, d, K.PAIR_AGE), dtype),
+                    np.full((n, d, 1), -1.0, dtype),
+                    np.zeros((n, d, K.N_PAIR - K.PAIR_AGE - 1), dtype),
+                ],
+                2,
+            ),
         )
 
     @property
@@ -149,9 +162,13 @@ class BatchState:
         separation: float,
         gamma: float,
         core_radius: float,
+        drift: float = 0.0,
+        fade_time: float = 0.0,
     ) -> None:
         """Add a counter-rotating pair (±Γ, separation d, core r_c) travelling along
-        `direction` [rad] to every instance, in its first free slot."""
+        `direction` [rad] to every instance, in its first free slot. `drift` [m/s] is a
+        velocity imposed along `direction` on top of the induced one; once the wing cuts it,
+        the pair fades out over `fade_time` [s] (0: removed at once, the paper's rule)."""
         free = self.disturbance_active == 0
         if not free.any(axis=1).all():
             raise ValueError("no free disturbance slot: raise model.max_disturbance_pairs")
@@ -164,6 +181,13 @@ class BatchState:
             self.vortex_gamma[rows, slot] = g
             self.vortices[rows, 3, slot] = core_radius**4
         self.disturbance_active[rows, q] = 1
+        self.pairs[rows, q] = [
+            drift * math.cos(direction),
+            drift * math.sin(direction),
+            gamma,
+            -1.0,
+            fade_time,
+        ]
 
     def total_circulation(self) -> np.ndarray:
         """Σ Γ over bound, wake and live disturbance vortices, (B,)."""
@@ -238,9 +262,13 @@ class Simulator:
             lev_s=self.layout.lev,
             tev_s=self.layout.tev,
             ref_s=self.layout.reference,
-            bound_floor2=rc**2,
+            shed_core4=rc**4,
+            shed_fraction=vpm.shed_fraction,
+            shed_floor=vpm.shed_floor_chords * glider.chord,
+            shed_cap=vpm.shed_cap_chords * glider.chord,
             decay_factor=math.exp(-vpm.decay_rate * dt),
             alpha_crit=vpm.alpha_crit,
+            lesp_crit=lesp_critical(self.layout, vpm.alpha_crit),
             cut_offset=0.02 * glider.chord,
             n_bound=vpm.bound_vortices,
             max_wake=vpm.max_wake,
@@ -253,20 +281,12 @@ class Simulator:
     def initial_state(self, glider: np.ndarray) -> BatchState:
         return BatchState.initial(glider, self.vpm, self.dtype, self.layout.core_radius)
 
-    def inject_disturbance(
-        self,
-        state: BatchState,
-        center: tuple[float, float],
-        direction: float,
-        separation: float,
-        speed: float,
-        core_radius: float | None = None,
-    ) -> float:
-        """Inject the pair that self-propels at `speed` [m/s] (core r_c, default the wake's);
-        returns its Γ [m²/s]."""
-        rc = self.layout.core_radius if core_radius is None else core_radius
-        gamma = pair_strength_from_speed(speed, separation, rc)
-        state.inject_pair(center, direction, separation, gamma, rc)
+    def inject(self, state: BatchState, ring: Ring) -> float:
+        """Inject `ring` into every instance as its planar pair (`model.ring_pair`; core
+        r_c, default the wake's); returns its Γ [m²/s]."""
+        rc = self.layout.core_radius if ring.core_radius is None else ring.core_radius
+        gamma, drift, fade = ring_pair(ring.model, ring.cut, ring.speed, ring.separation, rc)
+        state.inject_pair(ring.center, ring.direction, ring.separation, gamma, rc, drift, fade)
         return gamma
 
     def rollout(
@@ -327,6 +347,7 @@ class Simulator:
             state.vortices,
             state.wake_count,
             state.disturbance_active,
+            state.pairs,
             u,
             policy,
             kin,
@@ -334,12 +355,14 @@ class Simulator:
             out,
             snap,
             snap_flags,
-            np.zeros((n, 2, m), ft),
+            np.zeros((n, 6, m), ft),
             np.zeros((n, 3, _round_up(self.vpm.bound_vortices, LANES)), ft),
             np.zeros((n, 2, slots), ft),
             kinematics is not None,
             self.vpm.wing_model == "vpm",
             self.vpm.merge_rule == "weighted",
+            self.vpm.shed_offset == "convective",
+            self.vpm.lev_criterion == "suction",
             record_wake,
             feedback is not None,
             self._task_pad,

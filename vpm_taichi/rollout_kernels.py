@@ -5,15 +5,33 @@ wake slots, P ≥ 2D + C free-vortex slots (a multiple of LANES), M = N_b + 2 su
 Free vortices are stored structure-of-arrays, (B, 4, P) rows x, z, Γ and r_c⁴ (each
 vortex's core: the wake's, or the disturbance ring's): slots [0, 2D) hold
 the disturbance pairs (pair q at 2q, 2q+1; Γ = 0 once removed), slots [2D, 2D + N_w) the
-wake, oldest first, and every slot past the live ones holds Γ = 0. The pair loops are then
-branch-free gathers over contiguous memory, which LLVM vectorizes. Floats follow the
+wake, oldest first, and every slot past the live ones holds Γ = 0. Each pair also has a row
+of `pairs` (B, D, 5): its imposed drift velocity (x, z), its strength Γ₀, the time since it
+was cut by the wing (< 0: not cut) and the time over which a cut pair fades out. The pair
+loops are then branch-free gathers over contiguous memory, which LLVM vectorizes. Floats follow the
 runtime's default_fp (f32 to plan, f64 to validate). Each instance runs serially on one
 thread; the outer loop is padded so that every Taichi task holds exactly one instance.
 
 One step, in order (the state after it satisfies Kelvin exactly):
-decay wake → no-through-flow + Kelvin solve → shed LEV/TEV into the wake → unsteady-Bernoulli
-loads → velocities of all free vortices (free + bound) → remove disturbance pairs that cross
-the chord → convect (Euler) → merge the two oldest wake vortices → glider step.
+decay wake → place the shed vortices → no-through-flow + Kelvin solve → shed LEV/TEV into the
+wake → unsteady-Bernoulli loads → velocities of all free vortices (free + bound + drift) →
+cut and fade disturbance pairs that cross the chord → convect (Euler; sub-stepped near a
+disturbance vortex) → merge the two oldest wake vortices → glider step.
+
+Shed positions (`convective_shed`): the vortex shed in a step stands for the sheet that left
+the edge during it, as long as the flow's travel past the edge, Δt·ṽ_edge (ṽ = free-vortex
+velocity − plate velocity at the edge). It sits at `shed_fraction` of that travel downstream
+of the edge (Katz & Plotkin: 0.2–0.3), at least `shed_floor` away. Only the LEV and TEV
+columns of the influence matrix move with it: the constant inverse 𝒦₀⁻¹ (shed vortices at the
+fixed offsets) is corrected by the Woodbury identity for a rank-2 column update,
+Γ = x₀ − Z S⁻¹ x₀[LEV, TEV], x₀ = 𝒦₀⁻¹b, Z = 𝒦₀⁻¹ΔC, S = I + Z[LEV, TEV] (2×2), about
+3 (N_b + 2)² multiply-adds a step. Otherwise the paper's fixed offsets ±δ along e_t.
+
+Near a disturbance vortex the flow turns on the scale of its core, far shorter than one step's
+travel at the planner's Δt: a wake vortex whose step would exceed `SUBSTEP_FRACTION` of its
+distance to the nearest disturbance vortex (core included) is advanced in up to
+`MAX_SUBSTEPS` midpoint sub-steps through the disturbance's field (its vortices moving
+linearly over the step), the rest of its velocity held at the step's value.
 """
 
 # No `from __future__ import annotations`: Taichi reads the annotations at decoration time.
@@ -23,8 +41,9 @@ import math
 
 import taichi as ti
 
-from .glider import NX, THETA, THETADOT, cross2, flat_plate_force, glider_step, plate_normal
+from .glider import NX, THETA, THETADOT, clamp, cross2, flat_plate_force, glider_step, plate_normal
 from .glider import wing_kinematics as _wing_kinematics
+from .model import ATTACHED, SEPARATED, SUCTION
 
 #: On the CPU Taichi cuts a parallel loop into tasks of at least 512 iterations, so
 #: `for b in range(B)` with B ≤ 512 would run on one thread: pad the loop so each task holds
@@ -34,6 +53,13 @@ CPU_TASK_PAD = 512
 #: so the extra pairs add exactly zero while the vectorized loop body covers the whole range.
 LANES = 32
 INV_2PI = 1.0 / (2.0 * math.pi)
+#: A wake vortex is sub-stepped when its step exceeds this fraction of its distance to the
+#: nearest disturbance vortex; at most this many sub-steps.
+SUBSTEP_FRACTION = 0.2
+MAX_SUBSTEPS = 64
+#: Columns of the per-pair state `pairs` (B, D, 5).
+PAIR_DRIFT_X, PAIR_DRIFT_Z, PAIR_GAMMA, PAIR_AGE, PAIR_FADE = range(5)
+N_PAIR = 5
 #: Channels of the per-step output array.
 OUT_FX, OUT_FZ, OUT_MOMENT, OUT_ALPHA, OUT_SHED = range(5)
 OUT_BOUND_GAMMA, OUT_TOTAL_GAMMA, OUT_IMPULSE_X, OUT_IMPULSE_Z = range(5, 9)
@@ -58,8 +84,10 @@ def free_velocity(b, x, z, vort: ti.template(), n):
 
 
 @ti.func
-def bound_velocity(b, x, z, bound: ti.template(), floor2):
-    """Velocity at (x, z) of the bound vortices, singular kernel Γ ẑ×d / (2π r²), r² ≥ r_c².
+def bound_velocity(b, x, z, bound: ti.template(), core4):
+    """Velocity at a free vortex (x, z) of core r_c (core4 = r_c⁴) from the bound vortices,
+    regularized by that core: Γ ẑ×d / (2π √(r_c⁴ + r⁴)). A blob sees the plate's field
+    smoothed over its own core, so a ring's 3 cm core is not flung by the singular kernel.
 
     bound: (B, 3, N_b') rows x, z, Γ, zero-padded past N_b."""
     ux = 0.0
@@ -67,10 +95,103 @@ def bound_velocity(b, x, z, bound: ti.template(), floor2):
     for j in range(bound.shape[2]):
         dx = x - bound[b, 0, j]
         dz = z - bound[b, 1, j]
-        f = bound[b, 2, j] / ti.max(dx * dx + dz * dz, floor2)
+        r2 = dx * dx + dz * dz
+        f = bound[b, 2, j] / ti.sqrt(core4 + r2 * r2)
         ux -= f * dz
         uz += f * dx
     return ti.Vector([ux, uz]) * INV_2PI
+
+
+@ti.func
+def unit_normal_wash(r, src, n, core4):
+    """n · velocity at r of a unit regularized vortex at src (an influence-matrix entry)."""
+    d = r - src
+    r2 = d.dot(d)
+    return (n[1] * d[0] - n[0] * d[1]) * INV_2PI / ti.sqrt(core4 + r2 * r2)
+
+
+@ti.func
+def solve_surface(
+    b,
+    mode,
+    kinv: ti.template(),
+    s_sys: ti.template(),
+    r_le,
+    e_t,
+    n,
+    pos_lev,
+    pos_tev,
+    base_lev,
+    base_tev,
+    p,
+    convective: ti.template(),
+):
+    """Γ of the surface unknowns (s_sys row 1) for the right-hand side in row 0, in shedding
+    `mode`. With the convective rule the constant inverse 𝒦₀⁻¹ (shed vortices at the fixed
+    offsets) is corrected for the moved LEV/TEV columns by the Woodbury identity:
+    Γ = x₀ − Z S⁻¹ x₀[LEV, TEV], x₀ = 𝒦₀⁻¹b, Z = 𝒦₀⁻¹ΔC, S = I + Z[LEV, TEV] (2×2)."""
+    nb = p.n_bound
+    if ti.static(convective):
+        # ΔC (rows 2, 3): the moved columns minus those 𝒦₀ was built with. Row 0 prescribes
+        # Γ_b1 in SUCTION mode, and there is no LEV column in ATTACHED mode.
+        for i in range(nb + 1):
+            r = r_le + (i * p.panel_length) * e_t
+            dc_lev = 0.0
+            dc_tev = 0.0
+            if i > 0 or mode != SUCTION:
+                if mode != ATTACHED:
+                    dc_lev = unit_normal_wash(r, pos_lev, n, p.shed_core4)
+                    dc_lev -= unit_normal_wash(r, base_lev, n, p.shed_core4)
+                dc_tev = unit_normal_wash(r, pos_tev, n, p.shed_core4)
+                dc_tev -= unit_normal_wash(r, base_tev, n, p.shed_core4)
+            s_sys[b, 2, i] = dc_lev
+            s_sys[b, 3, i] = dc_tev
+        s_sys[b, 2, nb + 1] = 0.0
+        s_sys[b, 3, nb + 1] = 0.0
+    for i in range(nb + 2):
+        acc = 0.0
+        z_lev = 0.0
+        z_tev = 0.0
+        for j in range(nb + 2):
+            acc += kinv[mode, i, j] * s_sys[b, 0, j]
+            if ti.static(convective):
+                z_lev += kinv[mode, i, j] * s_sys[b, 2, j]
+                z_tev += kinv[mode, i, j] * s_sys[b, 3, j]
+        s_sys[b, 1, i] = acc
+        s_sys[b, 4, i] = z_lev
+        s_sys[b, 5, i] = z_tev
+    if ti.static(convective):
+        s00 = 1.0 + s_sys[b, 4, nb]
+        s01 = s_sys[b, 5, nb]
+        s10 = s_sys[b, 4, nb + 1]
+        s11 = 1.0 + s_sys[b, 5, nb + 1]
+        y0 = s_sys[b, 1, nb]
+        y1 = s_sys[b, 1, nb + 1]
+        det = s00 * s11 - s01 * s10
+        w0 = (s11 * y0 - s01 * y1) / det
+        w1 = (s00 * y1 - s10 * y0) / det
+        for i in range(nb + 2):
+            s_sys[b, 1, i] -= s_sys[b, 4, i] * w0 + s_sys[b, 5, i] * w1
+
+
+@ti.func
+def disturbance_velocity(b, x, z, vort: ti.template(), vel: ti.template(), n, tau):
+    """Velocity at (x, z) of the disturbance vortices [0, n) moved by tau·velocity, and the
+    squared distance (core² added) to the nearest live one."""
+    ux = 0.0
+    uz = 0.0
+    near2 = 1e30
+    for j in range(n):
+        g = vort[b, 2, j]
+        if g != 0.0:
+            dx = x - (vort[b, 0, j] + tau * vel[b, 0, j])
+            dz = z - (vort[b, 1, j] + tau * vel[b, 1, j])
+            r2 = dx * dx + dz * dz
+            f = g / ti.sqrt(vort[b, 3, j] + r2 * r2)
+            ux -= f * dz
+            uz += f * dx
+            near2 = ti.min(near2, r2 + ti.sqrt(vort[b, 3, j]))
+    return ti.Vector([ux, uz]) * INV_2PI, near2
 
 
 @ti.func
@@ -125,9 +246,13 @@ def _build(fp):
         lev_s=fp,  # LEV position along e_t from the LE (-δ)
         tev_s=fp,  # TEV position (c + δ)
         ref_s=fp,  # wing reference point
-        bound_floor2=fp,  # floor of r² in the singular kernel
+        shed_core4=fp,  # r_c⁴ of the wake (and of the shed vortices)
+        shed_fraction=fp,  # convective shedding: fraction of the flow's travel past the edge
+        shed_floor=fp,  # convective shedding: least distance from the edge [m]
+        shed_cap=fp,  # convective shedding: largest distance from the edge [m]
         decay_factor=fp,  # e^{-γ Δt}
         alpha_crit=fp,
+        lesp_crit=fp,  # LESP_crit: Γ_b1,crit / (|v_w| l_b)
         cut_offset=fp,  # chord line offset against n for the disturbance cut (0.02 c)
         n_bound=ti.i32,
         max_wake=ti.i32,
@@ -136,12 +261,13 @@ def _build(fp):
     @ti.kernel
     def rollout_kernel(
         p: Params,
-        kinv: ti.types.ndarray(),  # (2, M, M) inverse influence, [attached, separated]
+        kinv: ti.types.ndarray(),  # (3, M, M) inverse influence, [attached, separated, suction]
         xg: ti.types.ndarray(),  # (B, 7) glider state, in/out
         gb: ti.types.ndarray(),  # (B, N_b) Γ_B, in/out
         vort: ti.types.ndarray(),  # (B, 4, P) free vortices: x, z [m], Γ [m²/s], r_c⁴ [m⁴]
         wcount: ti.types.ndarray(),  # (B,) live wake vortices N_w, in/out
         dact: ti.types.ndarray(),  # (B, D) disturbance pair alive flags, in/out
+        pairs: ti.types.ndarray(),  # (B, D, 5) pair drift, Γ₀, cut age, fade time, in/out
         u: ti.types.ndarray(),  # (B, T) elevator rate commands [rad/s] (added to the policy's)
         policy: ti.types.ndarray(),  # (T, 15) [x̄_k (7), H_k (7), ū_k] (feedback mode only)
         kin: ti.types.ndarray(),  # (B, T, 7) prescribed glider states (prescribed mode only)
@@ -149,12 +275,14 @@ def _build(fp):
         out: ti.types.ndarray(),  # (B, T, 9) per-step outputs, channels OUT_*, out
         snap: ti.types.ndarray(),  # (B, T, 3, P) free vortices after each step (record only)
         snap_flags: ti.types.ndarray(),  # (B, T, 1 + D) wake count, pair flags (record only)
-        s_sys: ti.types.ndarray(),  # (B, 2, M) scratch: right-hand side, surface Γ
+        s_sys: ti.types.ndarray(),  # (B, 6, M) scratch: b, Γ, ΔC (2 columns), Z (2 columns)
         s_bound: ti.types.ndarray(),  # (B, 3, N_b') scratch: bound vortices x, z, Γ
         s_vel: ti.types.ndarray(),  # (B, 2, P) scratch: free vortex velocities
         prescribed: ti.template(),
         vpm_wing: ti.template(),
         weighted_merge: ti.template(),
+        convective_shed: ti.template(),
+        suction_lev: ti.template(),
         record: ti.template(),
         feedback: ti.template(),
         task_pad: ti.template(),
@@ -188,8 +316,6 @@ def _build(fp):
                     m_w = 0.0
                     shed = 0
                     if ti.static(vpm_wing):
-                        if ti.abs(alpha) > p.alpha_crit:
-                            shed = 1
                         n_free = wake0 + nw
                         free_total = 0.0
                         for j in range(n_free):
@@ -202,28 +328,79 @@ def _build(fp):
                             s_bound[b, 1, i] = rb[1]
                         n_gather = lane_padded(n_free, n_slots)
                         # No-through-flow at each collocation point, ṽ = v_free - v_plate.
+                        v_le = ti.Vector([0.0, 0.0])
+                        v_te = ti.Vector([0.0, 0.0])
                         for i in range(nb + 1):
                             r = r_le + (i * p.panel_length) * e_t
                             v = free_velocity(b, r[0], r[1], vort, n_gather)
                             v -= v_ref + w * ti.Vector([-(r - r_ref)[1], (r - r_ref)[0]])
                             s_sys[b, 0, i] = -v.dot(n)
+                            if i == 0:
+                                v_le = v
+                            if i == nb:
+                                v_te = v
                         s_sys[b, 0, nb + 1] = -free_total
-                        for i in range(nb + 2):
-                            acc = 0.0
-                            for j in range(nb + 2):
-                                acc += kinv[shed, i, j] * s_sys[b, 0, j]
-                            s_sys[b, 1, i] = acc
+                        base_lev = r_le + p.lev_s * e_t
+                        base_tev = r_le + p.tev_s * e_t
+                        pos_lev = base_lev
+                        pos_tev = base_tev
+                        if ti.static(convective_shed):
+                            frac_dt = p.shed_fraction * p.dt
+                            lev_s = -clamp(frac_dt * v_le.norm(), p.shed_floor, p.shed_cap)
+                            tev_s = p.chord + clamp(frac_dt * v_te.norm(), p.shed_floor, p.shed_cap)
+                            pos_lev = r_le + lev_s * e_t
+                            pos_tev = r_le + tev_s * e_t
+                        mode = ATTACHED
+                        if ti.static(not suction_lev):
+                            if ti.abs(alpha) > p.alpha_crit:
+                                shed = 1
+                                mode = SEPARATED
+                        solve_surface(
+                            b,
+                            mode,
+                            kinv,
+                            s_sys,
+                            r_le,
+                            e_t,
+                            n,
+                            pos_lev,
+                            pos_tev,
+                            base_lev,
+                            base_tev,
+                            p,
+                            convective_shed,
+                        )
+                        if ti.static(suction_lev):
+                            # LE suction over its critical value: shed the LEV that holds it.
+                            g1 = s_sys[b, 1, 0]
+                            g_crit = p.lesp_crit * v_ref.norm() * p.panel_length
+                            if ti.abs(g1) > g_crit:
+                                shed = 1
+                                s_sys[b, 0, 0] = g_crit if g1 > 0 else -g_crit
+                                solve_surface(
+                                    b,
+                                    SUCTION,
+                                    kinv,
+                                    s_sys,
+                                    r_le,
+                                    e_t,
+                                    n,
+                                    pos_lev,
+                                    pos_tev,
+                                    base_lev,
+                                    base_tev,
+                                    p,
+                                    convective_shed,
+                                )
                         g_lev = s_sys[b, 1, nb]
                         # Shed vortices join the wake now: they are part of the flow at time t.
                         if shed != 0:
-                            r = r_le + p.lev_s * e_t
-                            vort[b, 0, n_free] = r[0]
-                            vort[b, 1, n_free] = r[1]
+                            vort[b, 0, n_free] = pos_lev[0]
+                            vort[b, 1, n_free] = pos_lev[1]
                             vort[b, 2, n_free] = g_lev
                             n_free += 1
-                        r = r_le + p.tev_s * e_t
-                        vort[b, 0, n_free] = r[0]
-                        vort[b, 1, n_free] = r[1]
+                        vort[b, 0, n_free] = pos_tev[0]
+                        vort[b, 1, n_free] = pos_tev[1]
                         vort[b, 2, n_free] = s_sys[b, 1, nb + 1]
                         n_free += 1
                         nw = n_free - wake0
@@ -256,17 +433,25 @@ def _build(fp):
                         out[b, t, OUT_TOTAL_GAMMA] = total
                         out[b, t, OUT_IMPULSE_X] = imp[0]
                         out[b, t, OUT_IMPULSE_Z] = imp[1]
-                        # Velocities of every free vortex from free and bound vortices at time t.
+                        # Velocities of every free vortex from free and bound vortices at time t,
+                        # plus a disturbance pair's imposed drift.
                         for i in range(n_free):
                             x = vort[b, 0, i]
                             z = vort[b, 1, i]
                             v = free_velocity(b, x, z, vort, n_gather)
-                            v += bound_velocity(b, x, z, s_bound, p.bound_floor2)
+                            v += bound_velocity(b, x, z, s_bound, vort[b, 3, i])
+                            if i < wake0:
+                                q = i // 2
+                                v += ti.Vector(
+                                    [pairs[b, q, PAIR_DRIFT_X], pairs[b, q, PAIR_DRIFT_Z]]
+                                )
                             s_vel[b, 0, i] = v[0]
                             s_vel[b, 1, i] = v[1]
-                        # A pair dies when it, or its midpoint's path, crosses the offset chord.
+                        # A pair is cut when it, or its midpoint's path, crosses the offset chord;
+                        # a cut pair fades out linearly over its fade time (0: removed at once).
                         q1 = r_le - p.cut_offset * n
                         q2 = q1 + p.chord * e_t
+                        live_pairs = 0
                         for q in range(n_pairs):
                             if dact[b, q] != 0:
                                 i0 = 2 * q
@@ -277,13 +462,61 @@ def _build(fp):
                                 b_new = b_old + p.dt * ti.Vector([s_vel[b, 0, i1], s_vel[b, 1, i1]])
                                 mid_old = 0.5 * (a_old + b_old)
                                 mid_new = 0.5 * (a_new + b_new)
-                                if segments_cross(a_new, b_new, q1, q2) or segments_cross(
-                                    mid_old, mid_new, q1, q2
+                                age = pairs[b, q, PAIR_AGE]
+                                if age >= 0.0:
+                                    age += p.dt
+                                elif pairs[b, q, PAIR_FADE] >= 0.0 and (
+                                    segments_cross(a_new, b_new, q1, q2)
+                                    or segments_cross(mid_old, mid_new, q1, q2)
                                 ):
-                                    dact[b, q] = 0
-                                    vort[b, 2, i0] = 0.0
-                                    vort[b, 2, i1] = 0.0
-                        for i in range(n_free):
+                                    age = 0.0
+                                pairs[b, q, PAIR_AGE] = age
+                                if age >= 0.0:
+                                    fade = pairs[b, q, PAIR_FADE]
+                                    left = 0.0
+                                    if fade > 0.0:
+                                        left = ti.max(0.0, 1.0 - age / fade)
+                                    g_left = left * pairs[b, q, PAIR_GAMMA]
+                                    vort[b, 2, i0] = g_left
+                                    vort[b, 2, i1] = -g_left
+                                    if left <= 0.0:
+                                        dact[b, q] = 0
+                                if dact[b, q] != 0:
+                                    live_pairs += 1
+                        # Wake first (it reads the disturbance vortices' start-of-step positions).
+                        for i in range(wake0, n_free):
+                            x = vort[b, 0, i]
+                            z = vort[b, 1, i]
+                            vx = s_vel[b, 0, i]
+                            vz = s_vel[b, 1, i]
+                            n_sub = 1
+                            v_dist = ti.Vector([0.0, 0.0])
+                            if live_pairs > 0:
+                                v_dist, near2 = disturbance_velocity(
+                                    b, x, z, vort, s_vel, wake0, 0.0
+                                )
+                                step2 = v_dist.norm_sqr() * p.dt * p.dt
+                                ratio = ti.sqrt(step2 / near2) / SUBSTEP_FRACTION
+                                n_sub = ti.min(ti.cast(ti.ceil(ratio), ti.i32), MAX_SUBSTEPS)
+                            if n_sub > 1:
+                                v_rest = ti.Vector([vx, vz]) - v_dist
+                                h = p.dt / n_sub
+                                pos = ti.Vector([x, z])
+                                for ks in range(n_sub):
+                                    v1, _ = disturbance_velocity(
+                                        b, pos[0], pos[1], vort, s_vel, wake0, ks * h
+                                    )
+                                    mid = pos + 0.5 * h * (v_rest + v1)
+                                    v2, _ = disturbance_velocity(
+                                        b, mid[0], mid[1], vort, s_vel, wake0, (ks + 0.5) * h
+                                    )
+                                    pos += h * (v_rest + v2)
+                                vort[b, 0, i] = pos[0]
+                                vort[b, 1, i] = pos[1]
+                            else:
+                                vort[b, 0, i] = x + vx * p.dt
+                                vort[b, 1, i] = z + vz * p.dt
+                        for i in range(ti.min(wake0, n_free)):
                             vort[b, 0, i] = vort[b, 0, i] + s_vel[b, 0, i] * p.dt
                             vort[b, 1, i] = vort[b, 1, i] + s_vel[b, 1, i] * p.dt
                         # Merge the two oldest wake vortices while over N_w,max (the oldest

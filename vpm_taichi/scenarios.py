@@ -8,7 +8,6 @@ the disturbance and at progress-report boundaries.
 from __future__ import annotations
 
 import itertools
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -84,14 +83,7 @@ def run(
     parts, gamma = [], None
     for a, b in itertools.pairwise(cuts):
         if a == inject:
-            gamma = sim.inject_disturbance(
-                state,
-                disturbance.center,
-                math.radians(disturbance.direction_deg),
-                disturbance.separation,
-                disturbance.speed,
-                disturbance.core_radius,
-            )
+            gamma = sim.inject(state, disturbance.ring())
         sl = slice(a, b)
         parts.append(
             sim.rollout(

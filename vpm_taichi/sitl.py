@@ -23,6 +23,7 @@ from . import reference
 from .glider import PHI, X, Z
 from .hardware import ElevatorCalibration
 from .missions import Mission
+from .model import Ring
 from .protocol import CHANNELS, FrameDecoder, encode_pressure
 from .rollout import Simulator
 
@@ -96,12 +97,10 @@ class SimRelay:
 
 @dataclass
 class RingShot:
+    """The ring the simulated operator fires at `t_fire` [s]."""
+
     t_fire: float
-    center: tuple[float, float]
-    direction: float
-    separation: float
-    speed: float
-    core_radius: float
+    ring: Ring
 
 
 class SimWorld:
@@ -127,14 +126,7 @@ class SimWorld:
         self.ring = None
         if disturbed and d is not None:
             t_fire = max(0.0, d.inject_time + rng.normal(0.0, s.operator_jitter_s))
-            self.ring = RingShot(
-                t_fire,
-                tuple(d.center),
-                math.radians(d.direction_deg),
-                d.separation,
-                d.speed,
-                d.core_radius,
-            )
+            self.ring = RingShot(t_fire, d.ring())
         self.fired = False
 
     def advance(self, t_to: float) -> None:
@@ -143,10 +135,7 @@ class SimWorld:
         dt = self.truth.dt
         while self.t < t_to - 1e-9:
             if self.ring is not None and not self.fired and self.t >= self.ring.t_fire:
-                r = self.ring
-                self.truth.inject_disturbance(
-                    self.state, r.center, r.direction, r.separation, r.speed, r.core_radius
-                )
+                self.truth.inject(self.state, self.ring.ring)
                 self.fired = True
             phi = self.state.glider[0, PHI]
             u = np.clip((self.relay.target(self.t) - phi) / dt, -self.rate_max, self.rate_max)

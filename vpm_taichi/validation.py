@@ -64,9 +64,16 @@ class TheoryReport:
 
 
 def _sim(
-    glider: GliderParams, n_b: int, frac: float, cfl: float, max_wake: int, alpha_crit_deg=60.0
+    glider: GliderParams,
+    n_b: int,
+    frac: float,
+    cfl: float,
+    max_wake: int,
+    alpha_crit_deg=60.0,
+    shed_offset="convective",
 ) -> Simulator:
     vpm = VPMParams(
+        shed_offset=shed_offset,
         bound_vortices=n_b,
         core_radius_chords=frac,
         shed_offset_chords=frac,
@@ -78,13 +85,20 @@ def _sim(
 
 
 def impulsive_run(
-    glider, alpha_deg=5.0, n_b=20, frac=0.02, cfl=0.05, s_end=50.0, alpha_crit_deg=60.0
+    glider,
+    alpha_deg=5.0,
+    n_b=20,
+    frac=0.02,
+    cfl=0.05,
+    s_end=50.0,
+    alpha_crit_deg=60.0,
+    shed_offset="convective",
 ):
     """Impulsive start at α, offset = core = frac·c: s = 2Ut/c (T,), the normal-force
     coefficient C_N (T,), the result and the simulator."""
     c = glider.chord
     steps = int(round(s_end / 2 / cfl)) + 1
-    sim = _sim(glider, n_b, frac, cfl, 2 * steps + 2, alpha_crit_deg)
+    sim = _sim(glider, n_b, frac, cfl, 2 * steps + 2, alpha_crit_deg, shed_offset)
     a = math.radians(alpha_deg)
     kin = impulsive_start(U, a, steps, sim.dt)
     res = sim.rollout(sim.initial_state(kin[0]), kinematics=kin)
