@@ -185,27 +185,28 @@ def kelvin_ring_circulation(speed: float, radius: float, core_radius: float) -> 
 
 def ring_pair(
     model: RingModel, cut: CutRule, speed: float, separation: float, core_radius: float
-) -> tuple[float, float, float]:
-    """(Γ, drift, fade time) of the planar pair that stands for a ring of diameter d
-    translating at `speed`.
+) -> tuple[float, float, float, bool]:
+    """(Γ, drift [m/s], fade time [s], imposed) of the planar pair that stands for a ring of
+    diameter d translating at `speed`.
 
     "paper_pair": the paper's planarization, Γ such that the pair self-propels at `speed`
-    (≈ 2πU·d: 13 m²/s for 7.5 m/s and 0.28 m), no drift. "kelvin_ring": a real ring's Γ
-    (`kelvin_ring_circulation` with R = d/2 and core a = r_c: ≈ 3.5 m²/s for a = 0.15 R);
-    the plane lacks the ring's curvature, so such a pair self-propels at only Γ/(2πd), and
-    the rest of the measured speed is imposed as a drift. Cut by the wing, the pair "fade"s
-    out over the time it takes to travel its own separation (d/U), a physical time rather
-    than one step; "instant" removes it at once (the paper).
+    (≈ 2πU·d: 13 m²/s for 7.5 m/s and 0.28 m), convected like the wake. "kelvin_ring": a
+    real ring's Γ (`kelvin_ring_circulation` with R = d/2 and core a = r_c: ≈ 3.5 m²/s for
+    a = 0.15 R), its translation imposed: the plane lacks the ring's curvature, so such a
+    pair would self-propel at only Γ/(2πd), and a planar wing would deflect it far more than
+    the wing's finite span deflects the ring; it moves at the measured speed, and the wing and
+    its wake feel it in full. Cut by the wing, the pair "fade"s out over the time it takes to
+    travel its own separation (d/U), a physical time rather than one step; "instant" removes
+    it at once (the paper), "none" never.
     """
     if model == "paper_pair":
         gamma = pair_strength_from_speed(speed, separation, core_radius)
-        drift = 0.0
+        drift, imposed = 0.0, False
     else:
         gamma = kelvin_ring_circulation(speed, separation / 2.0, core_radius)
-        induced = gamma * separation / (2.0 * math.pi * math.sqrt(core_radius**4 + separation**4))
-        drift = speed - induced
+        drift, imposed = speed, True
     fade = {"none": -1.0, "fade": separation / speed, "instant": 0.0}[cut]
-    return gamma, drift, fade
+    return gamma, drift, fade, imposed
 
 
 @dataclass(frozen=True)

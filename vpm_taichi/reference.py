@@ -19,6 +19,7 @@ from .rollout_kernels import (
     PAIR_DRIFT_X,
     PAIR_FADE,
     PAIR_GAMMA,
+    PAIR_IMPOSED,
     SUBSTEP_FRACTION,
 )
 
@@ -272,7 +273,9 @@ def rollout(
             # disturbance pairs, then convection.
             pts = np.moveaxis(vort[:, :2], 1, 2)
             vel = free_velocity(pts, vort) + bound_velocity(pts, rb, g_new, vort[:, 3])
-            vel[:, :w0] += np.repeat(pairs[:, :, PAIR_DRIFT_X : PAIR_DRIFT_X + 2], 2, axis=1)
+            drift = np.repeat(pairs[:, :, PAIR_DRIFT_X : PAIR_DRIFT_X + 2], 2, axis=1)
+            imposed = np.repeat(pairs[:, :, PAIR_IMPOSED], 2, axis=1)[..., None] != 0
+            vel[:, :w0] = np.where(imposed, drift, vel[:, :w0] + drift)
             q1 = r_le - 0.02 * gp.chord * normal
             q2 = q1 + gp.chord * e_t
             for q in range(n_pairs):
@@ -285,7 +288,11 @@ def rollout(
                 live_q = dact[:, q] != 0
                 age = pairs[:, q, PAIR_AGE]
                 crossed &= pairs[:, q, PAIR_FADE] >= 0
-                age = np.where(age >= 0, age + dt, np.where(crossed, 0.0, age))
+                h_old = ((mid_old - q1) * normal).sum(-1)
+                h_new = ((mid_new - q1) * normal).sum(-1)
+                same = h_old == h_new
+                lam = np.where(same, 1.0, np.clip(h_old / np.where(same, 1.0, h_old - h_new), 0, 1))
+                age = np.where(age >= 0, age + dt, np.where(crossed, (1.0 - lam) * dt, age))
                 pairs[live_q, q, PAIR_AGE] = age[live_q]
                 cut = live_q & (age >= 0)
                 fade = pairs[:, q, PAIR_FADE]

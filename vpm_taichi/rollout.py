@@ -60,9 +60,9 @@ class BatchState:
     the core r_c⁴ [m⁴] (views `vortex_x`, `vortex_z`, `vortex_gamma`), over P ≥ 2D + C slots:
     [0, 2D) the disturbance pairs (pair q at 2q (+Γ) and 2q+1 (-Γ), Γ = 0 once removed),
     [2D, 2D + wake_count) the wake, oldest first, and Γ = 0 beyond; wake_count (B,);
-    disturbance_active (B, D); pairs (B, D, 5): each pair's imposed drift velocity (x, z)
-    [m/s], strength Γ₀ [m²/s], time since the wing cut it [s] (< 0: not cut) and fade time
-    [s] (columns `PAIR_*` of the kernel). The `wake_*` and `disturbance_*` properties are
+    disturbance_active (B, D); pairs (B, D, 6): each pair's drift velocity (x, z) [m/s],
+    strength Γ₀ [m²/s], time since the wing cut it [s] (< 0: not cut), fade time [s] (< 0:
+    never cut) and whether the drift is its whole velocity (columns `PAIR_*` of the kernel). The `wake_*` and `disturbance_*` properties are
     views into the slot ranges.
     """
 
@@ -84,7 +84,7 @@ class BatchState:
             raise ValueError(f"glider state must have {NX} entries, got {xg.shape[1]}")
         n, d = xg.shape[0], vpm.max_disturbance_pairs
         slots = free_slots(vpm)
-        return cls(
+        state = cls(
             glider=xg,
             gamma_bound=np.zeros((n, vpm.bound_vortices), dtype),
             vortices=np.concatenate(
@@ -92,15 +92,10 @@ class BatchState:
             ),
             wake_count=np.zeros(n, np.int32),
             disturbance_active=np.zeros((n, d), np.int32),
-            pairs=np.concatenate(
-                [
-                    np.zeros((n, d, K.PAIR_AGE), dtype),
-                    np.full((n, d, 1), -1.0, dtype),
-                    np.zeros((n, d, K.N_PAIR - K.PAIR_AGE - 1), dtype),
-                ],
-                2,
-            ),
+            pairs=np.zeros((n, d, K.N_PAIR), dtype),
         )
+        state.pairs[..., K.PAIR_AGE] = -1.0  # not cut
+        return state
 
     @property
     def batch(self) -> int:
@@ -164,11 +159,13 @@ class BatchState:
         core_radius: float,
         drift: float = 0.0,
         fade_time: float = 0.0,
+        imposed: bool = False,
     ) -> None:
         """Add a counter-rotating pair (±Γ, separation d, core r_c) travelling along
-        `direction` [rad] to every instance, in its first free slot. `drift` [m/s] is a
-        velocity imposed along `direction` on top of the induced one; once the wing cuts it,
-        the pair fades out over `fade_time` [s] (0: removed at once, the paper's rule)."""
+        `direction` [rad] to every instance, in its first free slot. `drift` [m/s] along
+        `direction` is added to the induced velocity, or is its whole velocity if `imposed`;
+        once the wing cuts it, the pair fades out over `fade_time` [s] (0: removed at once,
+        the paper's rule; < 0: never cut)."""
         free = self.disturbance_active == 0
         if not free.any(axis=1).all():
             raise ValueError("no free disturbance slot: raise model.max_disturbance_pairs")
@@ -187,6 +184,7 @@ class BatchState:
             gamma,
             -1.0,
             fade_time,
+            float(imposed),
         ]
 
     def total_circulation(self) -> np.ndarray:
@@ -285,8 +283,12 @@ class Simulator:
         """Inject `ring` into every instance as its planar pair (`model.ring_pair`; core
         r_c, default the wake's); returns its Γ [m²/s]."""
         rc = self.layout.core_radius if ring.core_radius is None else ring.core_radius
-        gamma, drift, fade = ring_pair(ring.model, ring.cut, ring.speed, ring.separation, rc)
-        state.inject_pair(ring.center, ring.direction, ring.separation, gamma, rc, drift, fade)
+        gamma, drift, fade, imposed = ring_pair(
+            ring.model, ring.cut, ring.speed, ring.separation, rc
+        )
+        state.inject_pair(
+            ring.center, ring.direction, ring.separation, gamma, rc, drift, fade, imposed
+        )
         return gamma
 
     def rollout(

@@ -6,11 +6,12 @@ Free vortices are stored structure-of-arrays, (B, 4, P) rows x, z, Γ and r_c⁴
 vortex's core: the wake's, or the disturbance ring's): slots [0, 2D) hold
 the disturbance pairs (pair q at 2q, 2q+1; Γ = 0 once removed), slots [2D, 2D + N_w) the
 wake, oldest first, and every slot past the live ones holds Γ = 0. Each pair also has a row
-of `pairs` (B, D, 5): its imposed drift velocity (x, z), its strength Γ₀, the time since it
-was cut by the wing (< 0: not cut) and the time over which a cut pair fades out. The pair
-loops are then branch-free gathers over contiguous memory, which LLVM vectorizes. Floats follow the
-runtime's default_fp (f32 to plan, f64 to validate). Each instance runs serially on one
-thread; the outer loop is padded so that every Taichi task holds exactly one instance.
+of `pairs` (B, D, 6): its drift velocity (x, z), its strength Γ₀, the time since it was cut
+by the wing (< 0: not cut), the time over which a cut pair fades out (< 0: never cut) and
+whether its velocity is imposed (1: it moves at the drift alone) or induced (0: drift
+added). The pair loops are then branch-free gathers over contiguous memory, which LLVM
+vectorizes. Floats follow the runtime's default_fp (f32 to plan, f64 to validate). Each
+instance runs serially on one thread; the outer loop is padded so that every Taichi task holds exactly one instance.
 
 One step, in order (the state after it satisfies Kelvin exactly):
 decay wake → place the shed vortices → no-through-flow + Kelvin solve → shed LEV/TEV into the
@@ -58,8 +59,8 @@ INV_2PI = 1.0 / (2.0 * math.pi)
 SUBSTEP_FRACTION = 0.2
 MAX_SUBSTEPS = 64
 #: Columns of the per-pair state `pairs` (B, D, 5).
-PAIR_DRIFT_X, PAIR_DRIFT_Z, PAIR_GAMMA, PAIR_AGE, PAIR_FADE = range(5)
-N_PAIR = 5
+PAIR_DRIFT_X, PAIR_DRIFT_Z, PAIR_GAMMA, PAIR_AGE, PAIR_FADE, PAIR_IMPOSED = range(6)
+N_PAIR = 6
 #: Channels of the per-step output array.
 OUT_FX, OUT_FZ, OUT_MOMENT, OUT_ALPHA, OUT_SHED = range(5)
 OUT_BOUND_GAMMA, OUT_TOTAL_GAMMA, OUT_IMPULSE_X, OUT_IMPULSE_Z = range(5, 9)
@@ -267,7 +268,7 @@ def _build(fp):
         vort: ti.types.ndarray(),  # (B, 4, P) free vortices: x, z [m], Γ [m²/s], r_c⁴ [m⁴]
         wcount: ti.types.ndarray(),  # (B,) live wake vortices N_w, in/out
         dact: ti.types.ndarray(),  # (B, D) disturbance pair alive flags, in/out
-        pairs: ti.types.ndarray(),  # (B, D, 5) pair drift, Γ₀, cut age, fade time, in/out
+        pairs: ti.types.ndarray(),  # (B, D, 6) drift, Γ₀, cut age, fade time, imposed; in/out
         u: ti.types.ndarray(),  # (B, T) elevator rate commands [rad/s] (added to the policy's)
         policy: ti.types.ndarray(),  # (T, 15) [x̄_k (7), H_k (7), ū_k] (feedback mode only)
         kin: ti.types.ndarray(),  # (B, T, 7) prescribed glider states (prescribed mode only)
@@ -442,9 +443,13 @@ def _build(fp):
                             v += bound_velocity(b, x, z, s_bound, vort[b, 3, i])
                             if i < wake0:
                                 q = i // 2
-                                v += ti.Vector(
+                                drift = ti.Vector(
                                     [pairs[b, q, PAIR_DRIFT_X], pairs[b, q, PAIR_DRIFT_Z]]
                                 )
+                                if pairs[b, q, PAIR_IMPOSED] != 0.0:
+                                    v = drift
+                                else:
+                                    v += drift
                             s_vel[b, 0, i] = v[0]
                             s_vel[b, 1, i] = v[1]
                         # A pair is cut when it, or its midpoint's path, crosses the offset chord;
@@ -469,7 +474,14 @@ def _build(fp):
                                     segments_cross(a_new, b_new, q1, q2)
                                     or segments_cross(mid_old, mid_new, q1, q2)
                                 ):
-                                    age = 0.0
+                                    # Aged from when the midpoint crossed the chord line within
+                                    # the step, so the fade does not start on the step grid.
+                                    h_old = (mid_old - q1).dot(n)
+                                    h_new = (mid_new - q1).dot(n)
+                                    lam = 1.0
+                                    if h_old != h_new:
+                                        lam = clamp(h_old / (h_old - h_new), 0.0, 1.0)
+                                    age = (1.0 - lam) * p.dt
                                 pairs[b, q, PAIR_AGE] = age
                                 if age >= 0.0:
                                     fade = pairs[b, q, PAIR_FADE]
