@@ -620,7 +620,7 @@ def validate_theory(
     for r in rep.rows:
         typer.echo(
             f"{r.case:44} {r.quantity:42} {r.model:10.4g} {r.reference:10.4g} {r.error:+10.3g} "
-            f"{r.tolerance:9.3g}  {'yes' if r.ok else 'NO'}"
+            f"{r.tolerance:9.3g}  {_verdict(r)}"
         )
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     out_dir = out or LOG_DIR / f"validate-{stamp}"
@@ -634,11 +634,21 @@ def validate_theory(
     typer.echo(f"figures: {', '.join(map(str, figs))}\nlog: rerun {out_dir / 'theory.rrd'}")
     if json_path is not None:
         write_json(json_path, [asdict(r) for r in rep.rows])
-    failed = [r for r in rep.rows if not r.ok]
+    failed = [r for r in rep.rows if r.gate and not r.ok]
+    open_ = [r for r in rep.rows if not r.gate and not r.ok]
+    if open_:
+        typer.echo(f"{len(open_)} reported target(s) not met yet (README: validation)")
     if failed:
         typer.echo(f"error: {len(failed)} case(s) outside tolerance", err=True)
         raise typer.Exit(1)
-    typer.echo(f"all {len(rep.rows)} cases within tolerance")
+    typer.echo(f"all {sum(r.gate for r in rep.rows)} checked cases within tolerance")
+
+
+def _verdict(row) -> str:
+    """yes / NO for a checked case; a reported target says whether it is met."""
+    if row.gate:
+        return "yes" if row.ok else "NO"
+    return "target met" if row.ok else "target not met"
 
 
 @validate_app.command("flight")

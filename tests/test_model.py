@@ -276,36 +276,38 @@ def test_flat_plate_wing_is_the_quasi_static_formula():
 
 
 def test_cut_pair_fades_out_over_its_travel_time():
-    """cut: fade (default). Once the wing cuts it, the pair's Γ falls linearly to zero over
-    d/U, whatever the step, with Kelvin exact throughout."""
+    """cut: fade (default). Once the wing cuts it (aged from when its midpoint crossed the
+    chord line within the step), the pair's Γ falls linearly to zero over d/U, whatever the
+    step, with Kelvin exact throughout."""
     dt, d, u = 0.005, 0.28, 7.5
     sim = _make(dt, max_wake=200)
     state = sim.initial_state(np.zeros(7))
     gamma = sim.inject(state, Ring((-0.0375, -0.5), math.pi / 2, d, u, 0.021, "kelvin_ring"))
     res = sim.rollout(state, kinematics=np.zeros((40, 7)), record_wake=True)
     g = res.wake.gamma[0, :, 0]
-    k = int(np.argmax(g < gamma))  # the first step after the cut
-    assert 5 < k < 30
-    ages = (np.arange(40) - (k - 1)) * dt
-    expected = gamma * np.clip(1 - ages / (d / u), 0, 1)
-    np.testing.assert_allclose(g[k - 1 :], expected[k - 1 :], atol=1e-9)
+    fading = np.where((g < gamma - 1e-12) & (g > 0))[0]
+    assert len(fading) >= 5 and 5 < fading[0] < 30
+    # Linear at Γ/(d/U) per second, from Γ to 0 within d/U (+ one step for the cut's offset).
+    np.testing.assert_allclose(np.diff(g[fading]), -gamma * dt / (d / u), rtol=1e-9)
+    assert len(fading) <= int(np.ceil(d / u / dt)) and g[fading[-1] + 1] == 0
     np.testing.assert_allclose(res.wake.gamma[0, :, 1], -g, atol=1e-12)
     assert not res.wake.disturbance_active[0, -1, 0]
     assert np.abs(res.total_circulation).max() < 1e-9
 
 
-def test_kelvin_ring_pair_drifts_at_the_measured_speed():
+def test_kelvin_ring_pair_travels_at_the_measured_speed():
     """A real ring (R = 0.14 m, a = 0.15 R, 7.5 m/s) has Γ ≈ 3.5 m²/s, about a quarter of the
-    paper's planarized pair; its pair self-propels at Γ/(2πd) and the drift makes up 7.5 m/s."""
+    paper's planarized pair; in the plane its translation is imposed, whatever the flow."""
     d, a = 0.28, 0.021
     gamma = kelvin_ring_circulation(7.5, d / 2, a)
     assert 3.2 < gamma < 3.8
+    assert gamma < 0.3 * pair_strength_from_speed(7.5, d, 0.03)
     sim = _far_pair_sim()
     state = sim.initial_state(np.zeros(7))
     sim.inject(state, Ring((100.0, 0.0), math.pi / 2, d, 7.5, a, "kelvin_ring"))
     z0 = state.disturbance_z[0, :2].mean()
     sim.rollout(state, kinematics=np.zeros((200, 7)))
-    assert (state.disturbance_z[0, :2].mean() - z0) / (200 * sim.dt) == pytest.approx(7.5, rel=1e-3)
+    assert (state.disturbance_z[0, :2].mean() - z0) / (200 * sim.dt) == pytest.approx(7.5, rel=1e-9)
 
 
 @pytest.mark.parametrize("rule, band", [("convective", (-0.03, 0.03)), ("fixed", (-0.40, -0.25))])

@@ -27,29 +27,39 @@ def _pair(sim, state, center, **ring):
 @pytest.mark.parametrize("merge_rule", ["weighted", "mean"])
 def test_kernel_matches_numpy_reference_over_100_steps(merge_rule):
     """6 flights of 100 steps with LEV shedding, decay, merging and a disturbance pair agree
-    to 1e-10. Δt = 0.005 s: at 0.01 s clusters of LEVs amplify last-bit differences (summation
-    order) beyond it, as a pair cut by the wing does (see the next test)."""
+    to 1e-10, or, in a flight whose LEV cluster amplifies last-bit differences (summation
+    order), to within 10× the reference's own drift when ẋ₀ is nudged by 1e-15 m/s. Δt =
+    0.005 s: at 0.01 s more flights are that sensitive (see the next test)."""
     sim = Simulator(GliderParams(), VPMParams(max_wake=20, merge_rule=merge_rule), 0.005)
     x0, u = _flight(6, 100, seed=4)
-    a, b = sim.initial_state(x0), sim.initial_state(x0)
-    _pair(sim, a, (0.6, -0.3))
-    _pair(sim, b, (0.6, -0.3))
+    a, b, c = (sim.initial_state(x) for x in (x0, x0, x0 + [0, 0, 0, 0, 1e-15, 0, 0]))
+    for s in (a, b, c):
+        _pair(sim, s, (0.6, -0.3))
     got = sim.rollout(a, u)
     want = reference.rollout(sim, b, u)
+    nudged = reference.rollout(sim, c, u)
+
+    def per_flight(x, y):
+        return np.abs(x - y).reshape(6, -1).max(axis=1)
+
+    def tol(name):
+        return np.maximum(1e-10, 10 * per_flight(getattr(want, name), getattr(nudged, name)))
+
+    assert (per_flight(want.traj, nudged.traj) < 1e-12).sum() >= 4  # most are not sensitive
     assert want.shed.any() and not want.shed.all()
     assert b.wake_count.min() == 20  # merging happened in every instance
     assert b.disturbance_active[:, 0].all() and (want.traj[:, -1, 0] > 0.6).all()  # flew by it
     for name in ("traj", "force", "moment", "alpha", "bound_circulation", "impulse"):
-        np.testing.assert_allclose(
-            getattr(got, name), getattr(want, name), rtol=0, atol=1e-10, err_msg=name
-        )
+        diff = per_flight(getattr(got, name), getattr(want, name))
+        assert (diff <= tol(name)).all(), (name, diff, tol(name))
     np.testing.assert_array_equal(got.shed, want.shed)
     np.testing.assert_array_equal(a.wake_count, b.wake_count)
     np.testing.assert_array_equal(a.disturbance_active, b.disturbance_active)
     live = np.arange(a.vortices.shape[2])[None, :] < (4 + a.wake_count)[:, None]
     for row in range(3):
-        np.testing.assert_allclose(a.vortices[:, row][live], b.vortices[:, row][live], atol=1e-10)
-    np.testing.assert_allclose(a.gamma_bound, b.gamma_bound, rtol=0, atol=1e-10)
+        diff = np.where(live, np.abs(a.vortices[:, row] - b.vortices[:, row]), 0).max(axis=1)
+        assert (diff <= tol("traj")).all(), (row, diff)
+    assert (per_flight(a.gamma_bound, b.gamma_bound) <= tol("bound_circulation")).all()
 
 
 def test_at_planner_step_kernel_differs_from_reference_only_by_roundoff_sensitivity():
@@ -79,9 +89,11 @@ def test_kernel_matches_reference_for_prescribed_motion_and_flat_plate():
     got = sim.rollout(sim.initial_state(kin[0]), kinematics=kin)
     want = reference.rollout(sim, sim.initial_state(kin[0]), kinematics=kin)
     assert want.shed.any()
-    # The LEV cluster of a pitch ramp is stiff too: loads to 1e-9 N (relative ~1e-9).
-    np.testing.assert_allclose(got.force, want.force, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(got.moment, want.moment, rtol=0, atol=1e-9)
+    # The LEV cluster at the LE of a pitch ramp is unstable: last-bit differences grow ~10×
+    # every 3 steps once it has formed (measured), to ~1e-9 N by step 60 (relative ~4e-10).
+    np.testing.assert_allclose(got.force[:, :45], want.force[:, :45], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got.force, want.force, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(got.moment, want.moment, rtol=0, atol=1e-8)
     flat = sim.with_settings(wing_model="flat_plate")
     x0, u = _flight(3, 40, seed=5)
     got = flat.rollout(flat.initial_state(x0), u)

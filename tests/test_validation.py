@@ -29,9 +29,12 @@ def test_vpm_validate_theory_passes_every_case(tmp_path):
     res = CliRunner().invoke(app, ["validate", "theory", "--out", str(tmp_path), "--json", str(js)])
     assert res.exit_code == 0, res.stdout + res.stderr
     rows = json.loads(js.read_text())
-    assert len(rows) >= 25 and all(r["ok"] for r in rows)
+    assert len(rows) >= 25 and all(r["ok"] for r in rows if r["gate"])
     cases = {r["case"].split(",")[0].split(" (")[0] for r in rows}
     assert {"Wagner", "Theodorsen plunge", "Theodorsen pitch", "Kelvin"} <= cases
+    # The planner's operating point is checked, not only U·Δt/c = 0.05.
+    op = [r for r in rows if r["case"].startswith("operating point U·Δt/c=0.47")]
+    assert len(op) == 12 and all(r["gate"] for r in op)
     assert (tmp_path / "theory-wagner.png").exists()
 
 

@@ -53,6 +53,9 @@ class VPMParams:
     core_radius_chords: float = 0.02  # r_c / c, regularized kernel core
     shed_offset: Literal["convective", "fixed"] = "convective"  # see the module docstring
     shed_fraction: float = 0.25  # convective: fraction of the flow's travel past the edge
+    lev_min_angle: float = math.radians(30.0)  # convective: LEV shed at least this far off
+    # the chord line [rad]
+    min_det_ratio: float = 0.2  # convective: fall back to the fixed offsets below this
     shed_floor_chords: float = 0.005  # convective: least distance from the edge / c
     shed_cap_chords: float = 0.25  # convective: largest distance / c (far shed vortices
     # barely touch the plate, and LEV and TEV then trade huge opposite Γ for Kelvin)

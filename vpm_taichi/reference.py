@@ -74,16 +74,45 @@ def surface_system(rc, rb, pos_lev, pos_tev, normal, core4) -> np.ndarray:
     return np.concatenate([k, np.ones((k.shape[0], 1, k.shape[2]))], axis=1)
 
 
-def solve_surface(k: np.ndarray, rhs: np.ndarray, row0: np.ndarray, rhs0: np.ndarray):
-    """Solve 𝒦 Γ = b with row 0 replaced by the unit row `row0` (B,) (an unknown's index:
-    the LEV's forces Γ_LEV = 0, i.e. attached flow; Γ_b1's prescribes the LE suction) where
+def with_row0(k: np.ndarray, rhs: np.ndarray, row0: np.ndarray, rhs0: np.ndarray):
+    """𝒦 and b with row 0 replaced by the unit row `row0` (B,) (an unknown's index: the
+    LEV's forces Γ_LEV = 0, i.e. attached flow; Γ_b1's prescribes the LE suction) where
     row0 ≥ 0, with right-hand side rhs0 there."""
     k, rhs = k.copy(), rhs.copy()
     sel = np.where(row0 >= 0)[0]
     k[sel, 0] = 0.0
     k[sel, 0, row0[sel]] = 1.0
     rhs[sel, 0] = rhs0[sel]
-    return np.linalg.solve(k, rhs[..., None])[..., 0]
+    return k, rhs
+
+
+def solve_surface(k_moved, k_base, rhs, row0, rhs0, min_det_ratio):
+    """Γ (B, M) of the system with the shed vortices moved, or at the fixed offsets where
+    moving them makes it near-singular (|det 𝒦 / det 𝒦₀| < min_det_ratio; None: never),
+    and which instances kept the moved positions (B,)."""
+    km, b = with_row0(k_moved, rhs, row0, rhs0)
+    gam = np.linalg.solve(km, b[..., None])[..., 0]
+    moved = np.ones(len(rhs), bool)
+    if min_det_ratio is not None:
+        kb, _ = with_row0(k_base, rhs, row0, rhs0)
+        moved = np.abs(np.linalg.det(km) / np.linalg.det(kb)) >= min_det_ratio
+        gam_base = np.linalg.solve(kb, b[..., None])[..., 0]
+        gam = np.where(moved[:, None], gam, gam_base)
+    return gam, moved
+
+
+def lev_direction(v_le: np.ndarray, normal: np.ndarray, min_angle: float) -> np.ndarray:
+    """Unit direction (B, 2) of the flow past the LE, turned at least `min_angle` off the
+    chord line towards the side it leaves to."""
+    speed = np.linalg.norm(v_le, axis=-1, keepdims=True)
+    dirv = v_le / np.maximum(speed, 1e-12)
+    h = (dirv * normal).sum(-1, keepdims=True)
+    tang = dirv - h * normal
+    tang = tang / np.maximum(np.linalg.norm(tang, axis=-1, keepdims=True), 1e-12)
+    side = np.where(h >= 0, 1.0, -1.0)
+    sin_min = np.sin(min_angle)
+    turned = np.sqrt(1 - sin_min**2) * tang + side * sin_min * normal
+    return np.where(np.abs(h) < sin_min, turned, dirv)
 
 
 def disturbance_velocity(x, tau, src, src_vel, gamma, core4):
@@ -222,26 +251,36 @@ def rollout(
             rhs = np.concatenate([-(v * normal[:, None]).sum(-1), -free_total[:, None]], 1)
             # Shed positions along the chord's extension: fixed, or a fraction of the flow's
             # travel past the edge over the step.
-            s_lev, s_tev = np.full(n, lay.lev), np.full(n, lay.tev)
+            base_lev = r_le + lay.lev * e_t
+            base_tev = r_le + lay.tev * e_t
+            pos_lev, pos_tev, thr = base_lev, base_tev, None
             if vpm.shed_offset == "convective":
                 frac, c = vpm.shed_fraction * dt, gp.chord
                 lo, hi = vpm.shed_floor_chords * c, vpm.shed_cap_chords * c
-                s_lev = -np.clip(frac * np.linalg.norm(v[:, 0], axis=-1), lo, hi)
-                s_tev = c + np.clip(frac * np.linalg.norm(v[:, -1], axis=-1), lo, hi)
-            pos_lev = r_le + s_lev[:, None] * e_t
-            pos_tev = r_le + s_tev[:, None] * e_t
+                travel = frac * np.linalg.norm(v[:, [0, -1]], axis=-1)
+                d_lev, d_tev = np.clip(travel, lo, hi).T
+                pos_lev = r_le + d_lev[:, None] * lev_direction(v[:, 0], normal, vpm.lev_min_angle)
+                pos_tev = r_le + (c + d_tev)[:, None] * e_t
+                thr = vpm.min_det_ratio
             rb = on_plate(r_le, e_t, lay.bound)
             k_sys = surface_system(rc, rb, pos_lev, pos_tev, normal, core4)
+            k_base = surface_system(rc, rb, base_lev, base_tev, normal, core4)
             no_lev = np.full(n, nb)  # row 0 → Γ_LEV = 0
             if vpm.lev_criterion == "alpha":
                 shed = np.abs(alpha) > vpm.alpha_crit
-                gam_s = solve_surface(k_sys, rhs, np.where(shed, -1, no_lev), np.zeros(n))
+                row0 = np.where(shed, -1, no_lev)
+                gam_s, moved = solve_surface(k_sys, k_base, rhs, row0, np.zeros(n), thr)
             else:
-                gam_s = solve_surface(k_sys, rhs, no_lev, np.zeros(n))
+                gam_s, moved = solve_surface(k_sys, k_base, rhs, no_lev, np.zeros(n), thr)
                 g_crit = lesp * np.linalg.norm(v_ref, axis=-1) * lay.panel_length
                 shed = np.abs(gam_s[:, 0]) > g_crit
-                held = solve_surface(k_sys, rhs, np.zeros(n, int), np.sign(gam_s[:, 0]) * g_crit)
+                held, moved_s = solve_surface(
+                    k_sys, k_base, rhs, np.zeros(n, int), np.sign(gam_s[:, 0]) * g_crit, thr
+                )
                 gam_s = np.where(shed[:, None], held, gam_s)
+                moved = np.where(shed, moved_s, moved)
+            pos_lev = np.where(moved[:, None], pos_lev, base_lev)
+            pos_tev = np.where(moved[:, None], pos_tev, base_tev)
             g_lev = gam_s[:, nb]
             # Shed LEV (where separated) and TEV into the next free wake slots.
             for mask, pos_shed, g_shed in (

@@ -62,8 +62,8 @@ class BatchState:
     [2D, 2D + wake_count) the wake, oldest first, and Γ = 0 beyond; wake_count (B,);
     disturbance_active (B, D); pairs (B, D, 6): each pair's drift velocity (x, z) [m/s],
     strength Γ₀ [m²/s], time since the wing cut it [s] (< 0: not cut), fade time [s] (< 0:
-    never cut) and whether the drift is its whole velocity (columns `PAIR_*` of the kernel). The `wake_*` and `disturbance_*` properties are
-    views into the slot ranges.
+    never cut) and whether the drift is its whole velocity (columns `PAIR_*` of the kernel). The
+    `wake_*` and `disturbance_*` properties are views into the slot ranges.
     """
 
     glider: np.ndarray
@@ -264,6 +264,8 @@ class Simulator:
             shed_fraction=vpm.shed_fraction,
             shed_floor=vpm.shed_floor_chords * glider.chord,
             shed_cap=vpm.shed_cap_chords * glider.chord,
+            lev_clearance=math.sin(vpm.lev_min_angle),
+            min_det_ratio=vpm.min_det_ratio,
             decay_factor=math.exp(-vpm.decay_rate * dt),
             alpha_crit=vpm.alpha_crit,
             lesp_crit=lesp_critical(self.layout, vpm.alpha_crit),

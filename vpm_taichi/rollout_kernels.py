@@ -11,7 +11,8 @@ by the wing (< 0: not cut), the time over which a cut pair fades out (< 0: never
 whether its velocity is imposed (1: it moves at the drift alone) or induced (0: drift
 added). The pair loops are then branch-free gathers over contiguous memory, which LLVM
 vectorizes. Floats follow the runtime's default_fp (f32 to plan, f64 to validate). Each
-instance runs serially on one thread; the outer loop is padded so that every Taichi task holds exactly one instance.
+instance runs serially on one thread; the outer loop is padded so that every Taichi task holds
+exactly one instance.
 
 One step, in order (the state after it satisfies Kelvin exactly):
 decay wake → place the shed vortices → no-through-flow + Kelvin solve → shed LEV/TEV into the
@@ -130,8 +131,14 @@ def solve_surface(
     """Γ of the surface unknowns (s_sys row 1) for the right-hand side in row 0, in shedding
     `mode`. With the convective rule the constant inverse 𝒦₀⁻¹ (shed vortices at the fixed
     offsets) is corrected for the moved LEV/TEV columns by the Woodbury identity:
-    Γ = x₀ − Z S⁻¹ x₀[LEV, TEV], x₀ = 𝒦₀⁻¹b, Z = 𝒦₀⁻¹ΔC, S = I + Z[LEV, TEV] (2×2)."""
+    Γ = x₀ − Z S⁻¹ x₀[LEV, TEV], x₀ = 𝒦₀⁻¹b, Z = 𝒦₀⁻¹ΔC, S = I + Z[LEV, TEV] (2×2). Where
+    the moved columns make 𝒦 near-singular (|det S| = |det 𝒦 / det 𝒦₀| < min_det_ratio: e.g.
+    far shed vortices that barely touch the plate, between which Kelvin's Γ is ill-defined),
+    the step keeps the fixed offsets: returns 0, else 1.
+
+    Scratch rows of s_sys: 0 b, 1 Γ, 2–3 ΔC, 4–5 Z."""
     nb = p.n_bound
+    moved = 0
     if ti.static(convective):
         # ΔC (rows 2, 3): the moved columns minus those 𝒦₀ was built with. Row 0 prescribes
         # Γ_b1 in SUCTION mode, and there is no LEV column in ATTACHED mode.
@@ -166,13 +173,16 @@ def solve_surface(
         s01 = s_sys[b, 5, nb]
         s10 = s_sys[b, 4, nb + 1]
         s11 = 1.0 + s_sys[b, 5, nb + 1]
-        y0 = s_sys[b, 1, nb]
-        y1 = s_sys[b, 1, nb + 1]
-        det = s00 * s11 - s01 * s10
-        w0 = (s11 * y0 - s01 * y1) / det
-        w1 = (s00 * y1 - s10 * y0) / det
-        for i in range(nb + 2):
-            s_sys[b, 1, i] -= s_sys[b, 4, i] * w0 + s_sys[b, 5, i] * w1
+        det = s00 * s11 - s01 * s10  # = det 𝒦 / det 𝒦₀ (the matrix determinant lemma)
+        if ti.abs(det) >= p.min_det_ratio:
+            moved = 1
+            y0 = s_sys[b, 1, nb]
+            y1 = s_sys[b, 1, nb + 1]
+            w0 = (s11 * y0 - s01 * y1) / det
+            w1 = (s00 * y1 - s10 * y0) / det
+            for i in range(nb + 2):
+                s_sys[b, 1, i] -= s_sys[b, 4, i] * w0 + s_sys[b, 5, i] * w1
+    return moved
 
 
 @ti.func
@@ -250,7 +260,9 @@ def _build(fp):
         shed_core4=fp,  # r_c⁴ of the wake (and of the shed vortices)
         shed_fraction=fp,  # convective shedding: fraction of the flow's travel past the edge
         shed_floor=fp,  # convective shedding: least distance from the edge [m]
-        shed_cap=fp,  # convective shedding: largest distance from the edge [m]
+        shed_cap=fp,
+        lev_clearance=fp,  # convective shedding: sine of the LEV's least angle off the chord
+        min_det_ratio=fp,  # convective shedding: least |det 𝒦 / det 𝒦₀| before falling back
         decay_factor=fp,  # e^{-γ Δt}
         alpha_crit=fp,
         lesp_crit=fp,  # LESP_crit: Γ_b1,crit / (|v_w| l_b)
@@ -276,7 +288,7 @@ def _build(fp):
         out: ti.types.ndarray(),  # (B, T, 9) per-step outputs, channels OUT_*, out
         snap: ti.types.ndarray(),  # (B, T, 3, P) free vortices after each step (record only)
         snap_flags: ti.types.ndarray(),  # (B, T, 1 + D) wake count, pair flags (record only)
-        s_sys: ti.types.ndarray(),  # (B, 6, M) scratch: b, Γ, ΔC (2 columns), Z (2 columns)
+        s_sys: ti.types.ndarray(),  # (B, 6, M) scratch, rows: see `solve_surface`
         s_bound: ti.types.ndarray(),  # (B, 3, N_b') scratch: bound vortices x, z, Γ
         s_vel: ti.types.ndarray(),  # (B, 2, P) scratch: free vortex velocities
         prescribed: ti.template(),
@@ -347,16 +359,29 @@ def _build(fp):
                         pos_tev = base_tev
                         if ti.static(convective_shed):
                             frac_dt = p.shed_fraction * p.dt
-                            lev_s = -clamp(frac_dt * v_le.norm(), p.shed_floor, p.shed_cap)
                             tev_s = p.chord + clamp(frac_dt * v_te.norm(), p.shed_floor, p.shed_cap)
-                            pos_lev = r_le + lev_s * e_t
+                            # The LEV leaves along the flow past the LE (the shear layer over
+                            # the suction side), turned off the chord to at least the angle
+                            # asin(lev_clearance): a vortex lying over the plate near it would
+                            # mimic the bound vortices below and make the system singular.
+                            lev_d = clamp(frac_dt * v_le.norm(), p.shed_floor, p.shed_cap)
+                            dirv = v_le / ti.max(v_le.norm(), 1e-12)
+                            h = dirv.dot(n)
+                            if ti.abs(h) < p.lev_clearance:
+                                side = 1.0 if h >= 0 else -1.0
+                                tang = dirv - h * n
+                                tang = tang / ti.max(tang.norm(), 1e-12)
+                                cos_min = ti.sqrt(1.0 - p.lev_clearance**2)
+                                dirv = cos_min * tang + side * p.lev_clearance * n
+                            off = lev_d * dirv
+                            pos_lev = r_le + off
                             pos_tev = r_le + tev_s * e_t
                         mode = ATTACHED
                         if ti.static(not suction_lev):
                             if ti.abs(alpha) > p.alpha_crit:
                                 shed = 1
                                 mode = SEPARATED
-                        solve_surface(
+                        moved = solve_surface(
                             b,
                             mode,
                             kinv,
@@ -378,7 +403,7 @@ def _build(fp):
                             if ti.abs(g1) > g_crit:
                                 shed = 1
                                 s_sys[b, 0, 0] = g_crit if g1 > 0 else -g_crit
-                                solve_surface(
+                                moved = solve_surface(
                                     b,
                                     SUCTION,
                                     kinv,
@@ -393,6 +418,9 @@ def _build(fp):
                                     p,
                                     convective_shed,
                                 )
+                        if moved == 0:
+                            pos_lev = base_lev
+                            pos_tev = base_tev
                         g_lev = s_sys[b, 1, nb]
                         # Shed vortices join the wake now: they are part of the flow at time t.
                         if shed != 0:

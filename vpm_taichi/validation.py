@@ -2,23 +2,29 @@
 computed independently of the model), each case a row (case, quantity, model, reference,
 error, tolerance, pass).
 
-Reference discretization (README): N_b = 20, U·Δt/c = 0.05, shed offset = core = 0.02 c,
-no decay, no LEV (small angles). Its errors are first order: they halve when N_b, Δt, the
-offset and the core are refined together, which the convergence rows check.
+Reference discretization (README): N_b = 20, U·Δt/c = 0.05, core = 0.02 c, no decay, no
+LEV (small angles). Its errors are first order: they halve when N_b, Δt, the offset and the
+core are refined together, which the convergence rows check. The operating point rows repeat
+Wagner and Theodorsen at the planner's U·Δt/c = 0.47 (7 m/s, 10 ms) and at 0.2 with the
+default model; the Δt-convergence rows compare the glider's own flights (the open-loop perch,
+with and without a ring) and a ring's impulse on a prescribed plate at 10, 5 and 2.5 ms.
+Rows marked `gate=False` are measured against the issue's target but do not fail the command
+(targets this model does not meet yet: README).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from . import theory
 from .glider import GliderParams
-from .model import VPMParams
+from .missions import DisturbanceSection, Mission, load_mission
+from .model import Ring, VPMParams
 from .rollout import Simulator
-from .scenarios import impulsive_start
+from .scenarios import elevator_rates, impulsive_start
 
 U = 7.0
 WAGNER_S = (2.0, 4.0, 6.0, 10.0, 20.0, 50.0)
@@ -36,6 +42,7 @@ class Row:
     tolerance: float
     ok: bool
     note: str = ""
+    gate: bool = True  # False: reported against its target, not a pass/fail check
 
 
 @dataclass
@@ -46,9 +53,9 @@ class TheoryReport:
 
     @property
     def ok(self) -> bool:
-        return all(r.ok for r in self.rows)
+        return all(r.ok for r in self.rows if r.gate)
 
-    def add(self, case, quantity, model, reference, error, tolerance, note=""):
+    def add(self, case, quantity, model, reference, error, tolerance, note="", gate=True):
         self.rows.append(
             Row(
                 case,
@@ -59,6 +66,7 @@ class TheoryReport:
                 float(tolerance),
                 bool(abs(error) <= tolerance),
                 note,
+                gate,
             )
         )
 
@@ -137,6 +145,149 @@ def harmonic_run(glider, motion: str, k: float, n_b=20, frac=0.02, cfl=0.05) -> 
     last = t > t[-1] - 2 * math.pi / om
     y = theory.harmonic_amplitude(t[last], cl[last], om)
     return y / (-1j * scale)  # sin ωt has the complex amplitude −i
+
+
+def _nearest(s: np.ndarray, ratio: np.ndarray, sv: float) -> tuple[float, float, float]:
+    """(s, model, φ(s)) at the sample nearest to s = sv."""
+    i = int(np.argmin(abs(s - sv)))
+    return float(s[i]), float(ratio[i]), theory.wagner(float(s[i]))
+
+
+def operating_point(rep: TheoryReport, g: GliderParams, cfls=(0.2, 0.47)) -> None:
+    """Wagner and Theodorsen (k = 0.2, 0.5) at the planner's U·Δt/c with the default model:
+    Wagner within 8 / 4 / 2 / 2 % at s = 2, 4, 10, 20; amplitude 5 % (U·Δt/c = 0.2) or
+    10 % (0.47), phase 5°. At 0.47 one step is s = 0.94: errors are taken at the nearest
+    sample against φ at that sample."""
+    for cfl in cfls:
+        s, ratio, _, _ = wagner_run(g, cfl=cfl, s_end=21.0)
+        for sv, tol in ((2.0, 0.08), (4.0, 0.04), (10.0, 0.02), (20.0, 0.02)):
+            s_at, m, phi = _nearest(s, ratio, sv)
+            rep.add(
+                f"operating point U·Δt/c={cfl:g}, Wagner",
+                f"C_N/C_N,steady at s={s_at:.2f}",
+                m,
+                phi,
+                m / phi - 1,
+                tol,
+                "tolerances of the issue",
+            )
+        amp_tol = 0.05 if cfl <= 0.2 else 0.10
+        for motion, ref_fn in (("plunge", theory.plunge_lift), ("pitch", theory.pitch_lift)):
+            for k in (0.2, 0.5):
+                y, r = harmonic_run(g, motion, k, cfl=cfl), ref_fn(k)
+                case = f"operating point U·Δt/c={cfl:g}, Theodorsen {motion}"
+                rep.add(
+                    case, f"|C_L| ratio at k={k:g}", abs(y), abs(r), abs(y) / abs(r) - 1, amp_tol
+                )
+                dphi = math.degrees(np.angle(y / r))
+                rep.add(
+                    case,
+                    f"C_L phase [deg] at k={k:g}",
+                    math.degrees(np.angle(y)),
+                    math.degrees(np.angle(r)),
+                    dphi,
+                    5.0,
+                )
+
+
+#: Δt of the convergence runs; N_w,max scales with 1/Δt so the wake spans the same time.
+CONVERGENCE_DT = (0.01, 0.005, 0.0025)
+
+
+def _wake_for(dt: float) -> int:
+    return int(round(60 * 0.01 / dt))
+
+
+def open_loop_perch(dt: float, ring: Ring | None = None, mission: Mission | None = None):
+    """The open-loop perch (the mission's elevator schedule, 0.77 s) at Δt with N_w,max
+    scaled; the ring fired at the disturbance's inject time. Returns the final glider state."""
+    m = mission or load_mission("perch.yaml")
+    g = m.glider.params()
+    sim = Simulator(g, replace(m.model.params(), max_wake=_wake_for(dt)), dt)
+    steps = int(round(0.77 / dt))
+    u = elevator_rates(m.simulation.elevator_rate_schedule, steps, dt)
+    state = sim.initial_state(np.asarray(m.simulation.initial_state, float))
+    k0 = int(round(0.05 / dt))
+    sim.rollout(state, u[:k0])
+    if ring is not None:
+        sim.inject(state, ring)
+    sim.rollout(state, u[k0:])
+    return state.glider[0].copy()
+
+
+def ring_impulse(dt: float, ring: Ring, glider: GliderParams, vpm: VPMParams) -> np.ndarray:
+    """The ring's impulse on a prescribed plate, ∫(F_ring − F_no ring) dt [N s]: the plate
+    translates at 7 m/s at 10° pitch and the ring, fired at t = 0.05 s, meets it at mid-chord."""
+    sim = Simulator(glider, replace(vpm, max_wake=_wake_for(dt)), dt)
+    steps = int(round(0.6 / dt))
+    kin = impulsive_start(U, math.radians(10.0), steps, dt)
+    k0 = int(round(0.05 / dt))
+    forces = []
+    for r in (None, ring):
+        state = sim.initial_state(kin[0])
+        first = sim.rollout(state, kinematics=kin[:k0])
+        if r is not None:
+            sim.inject(state, r)
+        second = sim.rollout(state, kinematics=kin[k0:])
+        forces.append(np.concatenate([first.force[0], second.force[0]]))
+    return (forces[1] - forces[0]).sum(axis=0) * dt
+
+
+def convergence_in_dt(rep: TheoryReport, mission: Mission | None = None) -> None:
+    """The glider's own flights and a ring's impulse at 10 ms against 2.5 ms (N_w,max scaled)."""
+    m = mission or load_mission("perch.yaml")
+    d = m.disturbance or DisturbanceSection()
+    rings = {
+        "paper's planarized pair": replace(d.ring(), core_radius=0.03, model="paper_pair"),
+        "Kelvin ring (a = 0.15 R)": replace(d.ring(), core_radius=0.021, model="kelvin_ring"),
+    }
+    targets = {None: (0.05, 0.1), "Kelvin ring (a = 0.15 R)": (0.10, 0.2)}
+    for name, ring in [(None, None), *rings.items()]:
+        coarse, fine = (
+            open_loop_perch(dt, ring, m) for dt in (CONVERGENCE_DT[0], CONVERGENCE_DT[-1])
+        )
+        pos_tol, th_tol = targets.get(name, (0.10, 0.2))
+        case = "Δt convergence, open-loop perch" + ("" if name is None else f" + {name}")
+        dpos = float(np.hypot(*(coarse[:2] - fine[:2])))
+        rep.add(
+            case,
+            "final position, 10 vs 2.5 ms [m]",
+            coarse[0],
+            fine[0],
+            dpos,
+            pos_tol,
+            f"x, z = ({coarse[0]:.3f}, {coarse[1]:.3f}) vs ({fine[0]:.3f}, {fine[1]:.3f}) m",
+            False,
+        )
+        rep.add(
+            case,
+            "final pitch, 10 vs 2.5 ms [rad]",
+            coarse[2],
+            fine[2],
+            float(coarse[2] - fine[2]),
+            th_tol,
+            "",
+            False,
+        )
+    g, vpm = m.glider.params(), m.model.params()
+    t_hit = 0.05 + 2.5 / d.speed  # the ring's centre reaches z = 0 ...
+    x_mid = U * t_hit - (0.5 - vpm.ref_chord_fraction) * g.chord  # ... at the plate's mid-chord
+    for name, ring in rings.items():
+        r = ring.at((x_mid, -2.5))
+        imp = {dt: ring_impulse(dt, r, g, vpm) for dt in CONVERGENCE_DT}
+        ref = imp[CONVERGENCE_DT[-1]]
+        for dt in CONVERGENCE_DT[:-1]:
+            rel = float(np.linalg.norm(imp[dt] - ref) / np.linalg.norm(ref))
+            rep.add(
+                f"Δt convergence, ring impulse on a prescribed plate, {name}",
+                f"|J({dt * 1000:g} ms) − J(2.5 ms)| / |J(2.5 ms)|",
+                float(np.linalg.norm(imp[dt])),
+                float(np.linalg.norm(ref)),
+                rel,
+                0.2,
+                f"J = ({imp[dt][0]:+.3f}, {imp[dt][1]:+.3f}) vs ({ref[0]:+.3f}, {ref[1]:+.3f}) N s",
+                False,
+            )
 
 
 def run_theory(glider: GliderParams | None = None, quick: bool = False) -> TheoryReport:
@@ -281,4 +432,7 @@ def run_theory(glider: GliderParams | None = None, quick: bool = False) -> Theor
         1e-9,
         "float64 round-off",
     )
+    operating_point(rep, g)
+    if not quick:
+        convergence_in_dt(rep)
     return rep
