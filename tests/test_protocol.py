@@ -1,19 +1,36 @@
 """The relay protocol in Python and in the firmware's C++ core (compiled here with g++)."""
 
 import shutil
+import struct
 import subprocess
 from pathlib import Path
 
 import pytest
+import serial
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
+from vpm_taichi.hardware import RelayConfig, RelayLink
 from vpm_taichi.protocol import (
     CHANNELS,
+    MAX_PAYLOAD,
     PRESSURE,
+    STATUS,
     FrameDecoder,
+    ProtocolError,
     crc16,
+    encode,
     encode_channels,
     encode_pressure,
     encode_status,
+)
+
+#: Fuzzing budget: fixed examples (derandomized) so that the suite is reproducible and bounded.
+FUZZ = settings(
+    max_examples=150,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )
 
 FIRMWARE = Path(__file__).resolve().parent.parent / "firmware"
@@ -55,10 +72,27 @@ def firmware_tests(tmp_path_factory):
     assert gxx, "g++ is needed to build the firmware's host tests"
     exe = tmp_path_factory.mktemp("fw") / "test_relay_core"
     src = FIRMWARE / "test" / "test_relay_core.cpp"
+    # The sanitizers turn any out-of-bounds access or undefined behaviour into a failed run.
+    flags = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-g"]
     subprocess.run(
-        [gxx, "-std=c++17", "-Wall", "-Werror", "-O1", "-o", str(exe), str(src)], check=True
+        [gxx, "-std=c++17", "-Wall", "-Werror", "-O1", *flags, "-o", str(exe), str(src)],
+        check=True,
     )
     return exe
+
+
+def _firmware_decode(exe, stream: bytes) -> tuple[list[tuple[int, int, bytes]], list[int]]:
+    """Frames the firmware's parser finds in `stream`, and its closing counters line."""
+    out = subprocess.run([exe, "--decode"], input=stream, capture_output=True, check=True)
+    assert not out.stderr, out.stderr.decode()  # a sanitizer report
+    lines = out.stdout.decode().split("\n")
+    frames = []
+    for line in lines[:-2]:
+        _, kind, seq, *hexes = line.split(" ")
+        frames.append((int(kind), int(seq), bytes.fromhex(hexes[0] if hexes else "")))
+    last = lines[-2].split(" ")
+    assert last[0] == "GOOD" and last[6] == "CH", last
+    return frames, [int(last[1]), int(last[3]), int(last[5]), *map(int, last[7:])]
 
 
 def test_firmware_host_tests_pass(firmware_tests):
@@ -72,9 +106,112 @@ def test_firmware_decodes_what_python_encodes(firmware_tests):
     bad[-1] ^= 0xFF
     stream = b"\x17" + encode_channels([1100, 1900, 1500, 1234], 1) + bytes(bad)
     stream += encode_channels([1000, 2000], 2)
-    out = (
-        subprocess.run([firmware_tests, "--decode"], input=stream, capture_output=True, check=True)
-        .stdout.decode()
-        .split("\n")
-    )
-    assert out[:3] == ["CH 1100 1900 1500 1234", "CH 1000 2000", "GOOD 2 BAD 1"]
+    frames, counters = _firmware_decode(firmware_tests, stream)
+    assert [f[2] for f in frames] == [
+        encode_channels([1100, 1900, 1500, 1234], 1)[5:-2],
+        encode_channels([1000, 2000], 2)[5:-2],
+    ]
+    good, bad, applied, *ch = counters
+    assert (good, bad, applied) == (2, 1, 2)
+    assert ch == [1000, 2000, 1500, 1234, 1500, 1500, 1500, 1500]
+
+
+# --- fuzzing: streams of whole, corrupted and truncated frames among garbage --------------
+
+_KINDS = st.sampled_from([CHANNELS, PRESSURE, STATUS]) | st.integers(0, 255)
+_frame = st.builds(
+    lambda kind, seq, payload: encode(kind, seq, payload),
+    _KINDS,
+    st.integers(0, 255),
+    st.binary(max_size=MAX_PAYLOAD),
+)
+_garbage = st.binary(max_size=40) | st.lists(
+    st.sampled_from([0xA5, 0x5A, 0x00, 0xFF, 0x20]), max_size=12
+).map(bytes)
+
+
+@st.composite
+def _stream(draw) -> tuple[bytes, list[bytes]]:
+    """A byte stream and the whole frames in it, in order."""
+    data, whole = b"", []
+    for _ in range(draw(st.integers(0, 12))):
+        f = draw(_frame)
+        how = draw(st.sampled_from(["whole", "whole", "corrupt", "truncate", "garbage"]))
+        if how == "whole":
+            data += f
+            whole.append(f)
+        elif how == "corrupt":  # one byte changed after the sync: the CRC always sees it
+            i = draw(st.integers(2, len(f) - 1))
+            data += f[:i] + bytes([f[i] ^ draw(st.integers(1, 255))]) + f[i + 1 :]
+        elif how == "truncate":
+            data += f[: draw(st.integers(1, len(f) - 1))]
+        else:
+            data += draw(_garbage)
+    # Enough trailing bytes that a frame claimed by a cut one at the end is resolved.
+    return data + bytes(7 + MAX_PAYLOAD), whole
+
+
+def _python_decode(stream: bytes, chunk: int) -> tuple[list, FrameDecoder]:
+    dec = FrameDecoder()
+    frames = [f for i in range(0, len(stream), chunk) for f in dec.feed(stream[i : i + chunk])]
+    return [(f.kind, f.seq, f.payload) for f in frames], dec
+
+
+@FUZZ
+@given(_stream(), st.integers(1, 64))
+def test_fuzz_python_decoder_delivers_every_whole_frame(sample, chunk):
+    stream, whole = sample
+    frames, _ = _python_decode(stream, chunk)
+    assert frames == [(f[2], f[3], f[5:-2]) for f in whole]
+
+
+def _applied(frames) -> list[list[int]]:
+    """CHANNELS frames the relay applies: an even length of at least one channel."""
+    return [
+        list(struct.unpack(f"<{len(p) // 2}H", p))
+        for k, _, p in frames
+        if k == CHANNELS and len(p) >= 2 and len(p) % 2 == 0
+    ]
+
+
+@settings(FUZZ, max_examples=120)
+@given(_stream())
+def test_fuzz_firmware_parser_matches_python_under_sanitizers(firmware_tests, sample):
+    stream, _ = sample
+    py_frames, dec = _python_decode(stream, 7)
+    fw_frames, (good, bad, applied, *ch) = _firmware_decode(firmware_tests, stream)
+    assert fw_frames == py_frames
+    assert (good, bad) == (len(py_frames), dec.corrupted)
+    # Only a frame with channels sets them and feeds the failsafe; the last one stays.
+    chans = _applied(py_frames)
+    assert applied == len(chans)
+    expected = [1500] * 8
+    for c in chans:
+        expected[: min(len(c), 8)] = [min(max(v, 1000), 2000) for v in c[:8]]
+    assert ch == expected
+
+
+@FUZZ
+@given(st.lists(st.tuples(st.integers(0, 255), st.binary(max_size=MAX_PAYLOAD)), max_size=20))
+def test_fuzz_any_crc_valid_frame_is_handled_by_the_link(frames):
+    """PRESSURE frames of any length, and frames of any type, reach `RelayLink.pressures`:
+    the 4-byte PRESSURE frames are read, every other one dropped, none raises."""
+    port = serial.serial_for_url("loop://", timeout=0.01)
+    link = RelayLink(RelayConfig(port="loop://"), port=port)
+    port.write(b"".join(encode(k, i, p) for i, (k, p) in enumerate(frames)))
+    got = link.pressures(wait_for=len(frames))
+    good = [p for k, p in frames if k == PRESSURE and len(p) == 4]
+    assert got == [struct.unpack("<i", p)[0] / 1000.0 for p in good]
+    assert link.malformed == sum(k == PRESSURE and len(p) != 4 for k, p in frames)
+
+
+@FUZZ
+@given(st.integers(0, 255), st.binary(max_size=MAX_PAYLOAD))
+def test_fuzz_frame_accessors_read_or_refuse(kind, payload):
+    dec = FrameDecoder()
+    (frame,) = dec.feed(encode(kind, 0, payload))
+    for read in (frame.channels, frame.pressure, frame.status):
+        try:
+            read()
+        except ProtocolError as err:
+            assert "bytes" in str(err) and "\n" not in str(err)

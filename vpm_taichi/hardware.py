@@ -17,7 +17,14 @@ from dataclasses import dataclass
 import numpy as np
 import serial
 
-from .protocol import PRESSURE, READY_PREFIX, Frame, FrameDecoder, encode_channels
+from .protocol import (
+    PRESSURE,
+    READY_PREFIX,
+    Frame,
+    FrameDecoder,
+    ProtocolError,
+    encode_channels,
+)
 
 
 class HardwareError(RuntimeError):
@@ -64,6 +71,7 @@ class RelayLink:
         self.decoder = FrameDecoder()
         self.seq = 0
         self.sent = 0
+        self.malformed = 0  # CRC-valid frames whose payload does not fit their type
         self._pending: list[Frame] = []
 
     def open(self) -> None:
@@ -117,7 +125,17 @@ class RelayLink:
             time.sleep(0.0002)
 
     def pressures(self, wait_for: int = 0) -> list[float]:
-        return [f.pressure() for f in self.poll(wait_for) if f.kind == PRESSURE]
+        """Pressure readings [Pa] received since the last poll. A PRESSURE frame of the wrong
+        length is dropped and counted in `malformed` (a flight never stops for one)."""
+        out = []
+        for f in self.poll(wait_for):
+            if f.kind != PRESSURE:
+                continue
+            try:
+                out.append(f.pressure())
+            except ProtocolError:
+                self.malformed += 1
+        return out
 
     def close(self) -> None:
         """Neutral first (best effort: a lost port cannot take it), then close."""

@@ -50,19 +50,33 @@ def encode_status(good: int, bad: int, failsafe: bool, seq: int) -> bytes:
     return encode(STATUS, seq, struct.pack("<HHB", good & 0xFFFF, bad & 0xFFFF, failsafe))
 
 
+class ProtocolError(ValueError):
+    """A CRC-valid frame whose payload does not fit its type (wrong length)."""
+
+
 @dataclass
 class Frame:
+    """A CRC-valid frame. Its accessors raise `ProtocolError` when the payload's length does
+    not fit the type: the CRC proves the bytes arrived as sent, not that the sender is ours."""
+
     kind: int
     seq: int
     payload: bytes
 
     def channels(self) -> list[int]:
-        return list(struct.unpack(f"<{len(self.payload) // 2}H", self.payload))
+        n = len(self.payload)
+        if n == 0 or n % 2:
+            raise ProtocolError(f"CHANNELS frame of {n} bytes: need an even number, >= 2")
+        return list(struct.unpack(f"<{n // 2}H", self.payload))
 
     def pressure(self) -> float:
+        if len(self.payload) != 4:
+            raise ProtocolError(f"PRESSURE frame of {len(self.payload)} bytes: need 4")
         return struct.unpack("<i", self.payload)[0] / 1000.0
 
     def status(self) -> tuple[int, int, bool]:
+        if len(self.payload) != 5:
+            raise ProtocolError(f"STATUS frame of {len(self.payload)} bytes: need 5")
         good, bad, fs = struct.unpack("<HHB", self.payload)
         return good, bad, bool(fs)
 

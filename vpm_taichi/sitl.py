@@ -23,7 +23,7 @@ from . import reference
 from .glider import PHI, X, Z
 from .hardware import ElevatorCalibration
 from .missions import Mission
-from .protocol import CHANNELS, FrameDecoder, encode_pressure
+from .protocol import CHANNELS, FrameDecoder, ProtocolError, encode_pressure
 from .rollout import Simulator
 
 
@@ -72,9 +72,15 @@ class SimRelay:
                 time.sleep(0.0002)
                 continue
             for f in self.decoder.feed(data):
-                if f.kind == CHANNELS:
-                    self.pulses.append((t + self.latency, f.channels()[self.channel - 1]))
-                    self.frames += 1
+                if f.kind != CHANNELS:
+                    continue
+                try:
+                    pulses = f.channels()
+                except ProtocolError:
+                    continue  # as the firmware: only a frame with channels acts
+                if len(pulses) >= self.channel:
+                    self.pulses.append((t + self.latency, pulses[self.channel - 1]))
+                self.frames += 1
 
     def target(self, t: float) -> float:
         """Elevator target φ at time t; neutral before the first frame and 100 ms after the

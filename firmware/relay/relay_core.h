@@ -24,35 +24,49 @@ inline uint16_t crc16(const uint8_t* p, size_t n) {
   return crc;
 }
 
-// Byte-at-a-time frame parser. feed() returns true when a valid frame is complete.
+// Frame parser, byte at a time, with the same rescan as the Python decoder: after a bad
+// frame (length over MAX_PAYLOAD or a CRC mismatch) it drops only the two sync bytes and
+// searches again in the bytes it already holds, so a frame that began inside the bad one's
+// bytes is not lost. push() takes a byte; next() returns true while a whole valid frame can
+// be taken (type, seq, len, payload then hold it). One byte can complete several frames
+// after a rescan, hence the loop: `for (bool f = p.feed(b); f; f = p.next()) use(p);`.
 struct FrameParser {
-  enum State { S0, S1, TYPE, SEQ, LEN, PAYLOAD, CRC0, CRC1 } state = S0;
-  uint8_t type = 0, seq = 0, len = 0, pos = 0;
+  static const uint8_t CAP = 7 + MAX_PAYLOAD;
+  uint8_t buf[CAP];
+  uint8_t n = 0;
+  uint8_t type = 0, seq = 0, len = 0;
   uint8_t payload[MAX_PAYLOAD];
-  uint16_t crc = 0, rx_crc = 0;
   uint16_t good = 0, bad = 0;
 
-  bool feed(uint8_t b) {
-    switch (state) {
-      case S0: state = (b == SYNC0) ? S1 : S0; return false;
-      case S1: state = (b == SYNC1) ? TYPE : (b == SYNC0 ? S1 : S0); return false;
-      case TYPE: type = b; crc = crc16_update(0xFFFF, b); state = SEQ; return false;
-      case SEQ: seq = b; crc = crc16_update(crc, b); state = LEN; return false;
-      case LEN:
-        if (b > MAX_PAYLOAD) { ++bad; state = (b == SYNC0) ? S1 : S0; return false; }
-        len = b; pos = 0; crc = crc16_update(crc, b); state = len ? PAYLOAD : CRC0; return false;
-      case PAYLOAD:
-        payload[pos++] = b; crc = crc16_update(crc, b);
-        if (pos == len) state = CRC0;
-        return false;
-      case CRC0: rx_crc = b; state = CRC1; return false;
-      case CRC1:
-        rx_crc |= (uint16_t)b << 8; state = S0;
-        if (rx_crc == crc) { ++good; return true; }
-        ++bad; return false;
-    }
-    return false;
+  void drop(uint8_t k) {
+    for (uint8_t i = k; i < n; ++i) buf[i - k] = buf[i];
+    n = (uint8_t)(n - k);
   }
+  // buf cannot overflow: a candidate frame is complete (good or bad) at 7 + len <= CAP
+  // bytes, and feed() runs next() after each push, so at most CAP - 1 bytes wait between.
+  void push(uint8_t b) {
+    if (n == CAP) drop(1);  // unreachable by the argument above; keeps memory safe anyway
+    buf[n++] = b;
+  }
+  bool next() {
+    while (true) {
+      uint8_t i = 0;  // the first SYNC0 SYNC1 pair (a lone SYNC0 at the end is kept)
+      while (i < n && !(buf[i] == SYNC0 && (i + 1 == n || buf[i + 1] == SYNC1))) ++i;
+      drop(i);
+      if (n < 5) return false;
+      uint8_t l = buf[4];
+      if (l > MAX_PAYLOAD) { ++bad; drop(2); continue; }
+      if (n < 7 + l) return false;
+      uint16_t rx = (uint16_t)(buf[5 + l] | (buf[6 + l] << 8));
+      if (rx != crc16(buf + 2, 3 + l)) { ++bad; drop(2); continue; }
+      type = buf[2]; seq = buf[3]; len = l;
+      for (uint8_t k = 0; k < l; ++k) payload[k] = buf[5 + k];
+      drop((uint8_t)(7 + l));
+      ++good;
+      return true;
+    }
+  }
+  bool feed(uint8_t b) { push(b); return next(); }
 };
 
 struct PpmConfig {
@@ -101,14 +115,22 @@ struct Relay {
   void neutral() { for (uint8_t i = 0; i < MAX_CHANNELS; ++i) ch[i] = ppm.neutral_us; }
   bool failsafe(uint32_t now_ms) const { return !have_valid || now_ms - last_valid_ms > failsafe_ms; }
 
+  uint16_t applied = 0;  // CHANNELS frames that set the channels (and fed the failsafe)
+
   void on_byte(uint8_t b, uint32_t now_ms) {
-    if (!parser.feed(b) || parser.type != T_CHANNELS) return;
+    for (bool got = parser.feed(b); got; got = parser.next()) on_frame(now_ms);
+  }
+  // Only a CHANNELS frame that carries channels (an even length >= 2) refreshes the
+  // failsafe: an empty or odd one would otherwise hold the last deflection forever.
+  void on_frame(uint32_t now_ms) {
+    if (parser.type != T_CHANNELS || parser.len < 2 || parser.len % 2) return;
     uint8_t n = parser.len / 2;
     if (n > MAX_CHANNELS) n = MAX_CHANNELS;
     for (uint8_t i = 0; i < n; ++i)
       ch[i] = clamp_us(ppm, (uint16_t)(parser.payload[2 * i] | (parser.payload[2 * i + 1] << 8)));
     last_valid_ms = now_ms;
     have_valid = true;
+    ++applied;
   }
   void tick(uint32_t now_ms) { if (failsafe(now_ms)) neutral(); }
 };

@@ -1,6 +1,8 @@
-// Host tests of relay_core.h (g++ -std=c++17). With --decode it reads bytes on stdin and
-// prints "CH v1 v2 ..." per valid CHANNELS frame and "GOOD n BAD m" at the end, for the
-// Python side to check that both ends speak the same protocol.
+// Host tests of relay_core.h (g++ -std=c++17, also built with -fsanitize=address,undefined).
+// With --decode it reads bytes on stdin and prints "F type seq hex-payload" per valid frame
+// and, at the end, "GOOD n BAD m APPLIED k CH v1 ... v8" (k: frames a Relay fed the same
+// bytes applied; then its channels), for the Python side to check that both ends speak the
+// same protocol and that only frames with channels reach the servo.
 #include <cstdio>
 #include <cstring>
 #include "../relay/relay_core.h"
@@ -16,15 +18,19 @@ static uint8_t frame_of(const uint16_t* ch, uint8_t n, uint8_t* out) {
 
 int decode_stdin() {
   relay::FrameParser p;
+  relay::Relay r;
   int c;
   while ((c = std::getchar()) != EOF) {
-    if (p.feed((uint8_t)c) && p.type == relay::T_CHANNELS) {
-      std::printf("CH");
-      for (uint8_t i = 0; i + 1 < p.len; i += 2) std::printf(" %u", p.payload[i] | (p.payload[i + 1] << 8));
+    r.on_byte((uint8_t)c, 0);
+    for (bool got = p.feed((uint8_t)c); got; got = p.next()) {
+      std::printf("F %u %u ", p.type, p.seq);
+      for (uint8_t i = 0; i < p.len; ++i) std::printf("%02x", p.payload[i]);
       std::printf("\n");
     }
   }
-  std::printf("GOOD %u BAD %u\n", p.good, p.bad);
+  std::printf("GOOD %u BAD %u APPLIED %u CH", p.good, p.bad, r.applied);
+  for (uint8_t i = 0; i < relay::MAX_CHANNELS; ++i) std::printf(" %u", r.ch[i]);
+  std::printf("\n");
   return 0;
 }
 
@@ -58,6 +64,39 @@ int main(int argc, char** argv) {
     // Failsafe: neutral 100 ms after the last valid frame, not before.
     r.tick(129); CHECK(r.ch[1] == 2000);
     r.tick(131); CHECK(r.ch[1] == 1500 && r.ch[0] == 1500 && r.failsafe(131));
+  }
+  // Rescan: a truncated frame followed by a whole one; the whole one is found inside the
+  // bytes the truncated one claimed.
+  {
+    ++tests;
+    relay::Relay r;
+    uint16_t ch[2] = {1234, 1750};
+    uint8_t buf[64]; uint8_t n = frame_of(ch, 2, buf);
+    const uint8_t cut[] = {0xA5, 0x5A, relay::T_CHANNELS, 1, 16, 0xDC, 0x05};  // claims 16 bytes
+    for (uint8_t b : cut) r.on_byte(b, 0);
+    for (uint8_t i = 0; i < n; ++i) r.on_byte(buf[i], 0);
+    const uint8_t pad[16] = {0};  // the truncated frame's CRC fails once 23 bytes are in
+    for (uint8_t b : pad) r.on_byte(b, 0);
+    CHECK(r.parser.bad == 1 && r.parser.good == 1 && r.applied == 1);
+    CHECK(r.ch[0] == 1234 && r.ch[1] == 1750);
+  }
+  // A CRC-valid CHANNELS frame without channels (or with an odd length) is not applied and
+  // does not refresh the failsafe.
+  {
+    ++tests;
+    relay::Relay r;
+    uint16_t ch[1] = {1900};
+    uint8_t buf[64]; uint8_t n = frame_of(ch, 1, buf);
+    for (uint8_t i = 0; i < n; ++i) r.on_byte(buf[i], 0);
+    CHECK(r.ch[0] == 1900 && !r.failsafe(50));
+    uint8_t odd[1] = {0x10};
+    n = relay::encode(relay::T_CHANNELS, 1, nullptr, 0, buf);
+    for (uint8_t i = 0; i < n; ++i) r.on_byte(buf[i], 90);
+    n = relay::encode(relay::T_CHANNELS, 2, odd, 1, buf);
+    for (uint8_t i = 0; i < n; ++i) r.on_byte(buf[i], 90);
+    CHECK(r.parser.good == 3 && r.applied == 1);
+    CHECK(r.failsafe(120));  // 100 ms after the frame at t = 0, not after the empty ones
+    r.tick(120); CHECK(r.ch[0] == 1500);
   }
   // Neutral from power-up until the first valid frame.
   { ++tests; relay::Relay r; r.tick(5); CHECK(r.failsafe(5) && r.ch[2] == 1500); }
