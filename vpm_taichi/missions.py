@@ -3,6 +3,11 @@
 Every key is checked: an unknown key, a wrong type or an out-of-range value raises
 `MissionError` with a one-line message naming the key and the allowed range. Defaults are
 those of DESIGN.md (the MIT "R1" glider, the paper's perch problem).
+
+Hostile files are refused before YAML builds anything: a file over `MAX_BYTES`, one that is
+not UTF-8 text, nesting deeper than `MAX_DEPTH`, or aliases that would expand to more than
+`MAX_NODES` values (a "billion laughs" file of 1 KB). Every number must be finite and within
+±`MAX_MAGNITUDE`; the messages quote at most a few dozen characters of the input.
 """
 
 from __future__ import annotations
@@ -22,12 +27,24 @@ MISSIONS_DIR = Path(__file__).resolve().parent.parent / "missions"
 Positive = Annotated[float, Field(gt=0)]
 
 
+#: Limits checked before and while parsing (a mission file is a few hundred bytes).
+MAX_BYTES = 256 * 1024
+MAX_DEPTH = 16
+MAX_NODES = 100_000
+MAX_MAGNITUDE = 1e9
+
+
 class MissionError(ValueError):
-    """A mission that cannot be used; str() is the one-line message for the user."""
+    """A mission that cannot be used; str() is the one-line message for the user, `key`
+    the dotted key it is about (None when it is about the whole file)."""
+
+    def __init__(self, message: str, key: str | None = None) -> None:
+        super().__init__(message)
+        self.key = key
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class GliderSection(_Strict):
@@ -240,8 +257,15 @@ class Mission(_Strict):
     sitl: SitlSection = SitlSection()
 
 
+def _short(value: object, limit: int = 40) -> str:
+    """repr(value), cut to `limit` characters: a message never renders the whole input."""
+    r = repr(value)
+    return r if len(r) <= limit else r[: limit - 3] + "..."
+
+
 def _location(loc: tuple) -> str:
-    return ".".join(str(p) for p in loc) or "(top level)"
+    parts = [p if isinstance(p, int) else _short(p, 30).strip("'\"") for p in loc]
+    return ".".join(str(p) for p in parts) or "(top level)"
 
 
 _BOUNDS = {"gt": ">", "ge": ">=", "lt": "<", "le": "<="}
@@ -273,9 +297,17 @@ def _one_line(err: ValidationError) -> str:
     if e["type"] == "extra_forbidden":
         return f"{where}: unknown key"
     msg = e["msg"].removeprefix("Value error, ")
-    if any(k in e.get("ctx", {}) for k in _BOUNDS):
-        msg = "must be " + " and ".join(_allowed_range(e["loc"]))
-    return f"{where}: {msg}, got {e.get('input')!r}"
+    bounds = _allowed_range(e["loc"])
+    if bounds and any(k in e.get("ctx", {}) for k in _BOUNDS):
+        msg = "must be " + " and ".join(bounds)
+    if e["type"] == "finite_number":
+        msg = "must be a finite number"
+    return f"{where}: {msg}, got {_short(e.get('input'))}"
+
+
+def _key(err: ValidationError) -> str | None:
+    loc = err.errors()[0]["loc"]
+    return ".".join(str(p) for p in loc) if loc else None
 
 
 def resolve_path(path: str | Path) -> Path:
@@ -287,29 +319,192 @@ def resolve_path(path: str | Path) -> Path:
     return alt if alt.exists() else p
 
 
+def _check_numbers(data: object, source: str) -> None:
+    """Every number finite and within ±MAX_MAGNITUDE, named by its dotted key (iterative:
+    the depth is bounded by the caller, but a Python dict can be built by anyone)."""
+    stack: list[tuple[tuple, object]] = [((), data)]
+    while stack:
+        loc, v = stack.pop()
+        if isinstance(v, dict):
+            if len(loc) >= MAX_DEPTH:
+                raise MissionError(f"{source}: {_location(loc)}: nested deeper than {MAX_DEPTH}")
+            stack.extend((loc + (k,), x) for k, x in v.items())
+        elif isinstance(v, (list, tuple)):
+            if len(loc) >= MAX_DEPTH:
+                raise MissionError(f"{source}: {_location(loc)}: nested deeper than {MAX_DEPTH}")
+            stack.extend((loc + (i,), x) for i, x in enumerate(v))
+        elif isinstance(v, float) and not abs(v) <= MAX_MAGNITUDE:
+            what = (
+                "must be a finite number"
+                if not math.isfinite(v)
+                else (f"must be within ±{MAX_MAGNITUDE:g}")
+            )
+            key = ".".join(str(p) for p in loc)
+            raise MissionError(f"{source}: {_location(loc)}: {what}, got {_short(v)}", key)
+        elif isinstance(v, int) and not isinstance(v, bool) and abs(v) > 2**63:
+            key = ".".join(str(p) for p in loc)
+            raise MissionError(f"{source}: {_location(loc)}: integer too large", key)
+
+
 def parse_mission(data: object, source: str = "mission") -> Mission:
     """Validate already-parsed YAML data."""
     if data is None:
         data = {}
     if not isinstance(data, dict):
         raise MissionError(f"{source}: expected a mapping of sections, got {type(data).__name__}")
+    _check_numbers(data, source)
     try:
-        return Mission.model_validate(data)
+        mission = Mission.model_validate(data)
     except ValidationError as err:
-        raise MissionError(f"{source}: {_one_line(err)}") from None
+        raise MissionError(f"{source}: {_one_line(err)}", _key(err)) from None
+    except (RecursionError, TypeError, ValueError) as err:  # a structure pydantic cannot walk
+        raise MissionError(f"{source}: cannot be read as a mission ({_short(str(err))})") from None
+    _check_numbers(mission.model_dump(), source)  # strings such as "1e300" became numbers
+    problems = physical_problems(mission)
+    if problems:
+        key = problems[0].split(" ", 1)[0]
+        raise MissionError(f"{source}: {problems[0]}", key)
+    return mission
+
+
+def _check_yaml_shape(text: str, source: str) -> None:
+    """Refuse deep nesting and alias bombs from the YAML event stream, before anything is
+    built: the parser is a state machine (no recursion), and the expanded size of each
+    anchor is counted, so `*a` costs what it would expand to."""
+    size: dict[str, int] = {}
+    open_: list[list] = []  # per open collection: [anchor, expanded values so far]
+    total = 0
+    for ev in yaml.parse(text, Loader=yaml.SafeLoader):
+        if isinstance(ev, (yaml.MappingStartEvent, yaml.SequenceStartEvent)):
+            if len(open_) >= MAX_DEPTH:
+                line = ev.start_mark.line + 1 if ev.start_mark else "?"
+                raise MissionError(f"{source}: line {line}: nested deeper than {MAX_DEPTH}")
+            open_.append([ev.anchor, 1])
+            continue
+        if isinstance(ev, (yaml.MappingEndEvent, yaml.SequenceEndEvent)):
+            anchor, n = open_.pop()
+        elif isinstance(ev, yaml.ScalarEvent):
+            anchor, n = ev.anchor, 1
+        elif isinstance(ev, yaml.AliasEvent):
+            if ev.anchor in (o[0] for o in open_):
+                raise MissionError(
+                    f"{source}: alias *{_short(ev.anchor, 20)[1:-1]} refers to itself"
+                )
+            anchor, n = None, size.get(ev.anchor, 1)
+        else:
+            continue
+        if anchor is not None:
+            size[anchor] = n
+        total += n if not open_ else 0
+        if open_:
+            open_[-1][1] += n
+        if n > MAX_NODES or total > MAX_NODES or (open_ and open_[-1][1] > MAX_NODES):
+            raise MissionError(f"{source}: aliases expand to more than {MAX_NODES} values")
+
+
+def _decode(raw: bytes, source: str) -> str:
+    """UTF-8 text (a BOM is allowed); anything else is refused with where it stops being so."""
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError as err:
+        raise MissionError(
+            f"{source}: not UTF-8 text (byte 0x{raw[err.start]:02x} at offset {err.start})"
+        ) from None
 
 
 def load_mission(path: str | Path) -> Mission:
     """Read and validate a mission YAML file."""
-    p = resolve_path(path)
     try:
-        text = p.read_text()
+        p = resolve_path(path)
+    except (OSError, ValueError) as err:  # a name too long, a NUL byte
+        why = getattr(err, "strerror", None) or type(err).__name__
+        raise MissionError(f"mission {_short(str(path), 60)}: cannot read ({why})") from None
+    source = f"mission {_short(str(p), 120).strip(chr(39))}"
+    try:
+        with open(p, "rb") as f:
+            raw = f.read(MAX_BYTES + 1)
     except OSError as err:
-        raise MissionError(f"mission {path}: cannot read ({err.strerror})") from None
+        raise MissionError(f"{source}: cannot read ({err.strerror or err})") from None
+    if len(raw) > MAX_BYTES:
+        raise MissionError(f"{source}: larger than {MAX_BYTES // 1024} KiB: not a mission file")
+    text = _decode(raw, source)
     try:
+        _check_yaml_shape(text, source)
         data = yaml.safe_load(text)
+    except MissionError:
+        raise
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         where = f" line {mark.line + 1}" if mark else ""
-        raise MissionError(f"mission {p}:{where} is not valid YAML") from None
-    return parse_mission(data, f"mission {p}")
+        raise MissionError(f"{source}:{where} is not valid YAML") from None
+    except (ValueError, TypeError, OverflowError, RecursionError) as err:
+        # e.g. a date that does not exist (2021-13-45): YAML parsed it, Python cannot build it
+        raise MissionError(f"{source}: a value cannot be read ({_short(str(err))})") from None
+    return parse_mission(data, source)
+
+
+#: A SITL flight's truth steps (horizon / sitl.truth_dt) beyond this are refused: the
+#: default is 154; 20000 take minutes of simulated world per flight.
+MAX_TRUTH_STEPS = 20_000
+
+
+def physical_problems(m: Mission) -> list[str]:
+    """Why this in-range mission cannot be flown or simulated stably, if it cannot.
+
+    Each value can be inside its declared range while the combination makes the explicit
+    integration blow up (the elevator command becomes NaN mid-flight). Measured on the
+    default glider at Δt = 10 ms: the state diverges once the plate's added mass exceeds
+    about half the glider's mass or inertia (mass 0.01 kg, inertia 3e-5 kg m², chord 0.5 m
+    diverged; 0.03 kg, 1e-4 kg m² did not). So, with U the launch speed:
+    - the 2D strip model needs span = wing_area / chord >= chord;
+    - mass >= 2 m_a, m_a = ρ π c² s / 4 (a flat plate's added mass);
+    - inertia >= 2 I_a, I_a = m_a d² + ρ π s (c/2)⁴ / 8, d from the CG to mid-chord;
+    - dt <= τ/2, τ = m / (ρ S_w U) (the time in which lift damps a vertical speed);
+    - dt · ω <= 1, ω² = ρ S_e U² l / I (the elevator's pitch stiffness);
+    - the SITL truth takes at most MAX_TRUTH_STEPS steps over the horizon.
+    """
+    g, sim = m.glider, m.simulation
+    out = []
+    c, area, rho = g.chord, g.wing_area, g.air_density
+    span = area / c
+    if span < c:
+        out.append(
+            f"glider.chord {c:g} m is longer than the span wing_area/chord = {span:.3g} m "
+            f"(aspect ratio {span / c:.2g} < 1): not a wing the 2D model describes"
+        )
+    m_a = rho * math.pi * c * c * span / 4
+    if g.mass < 2 * m_a:
+        out.append(
+            f"glider.mass {g.mass:g} kg is less than twice the wing's added mass "
+            f"{m_a:.3g} kg (ρ π c² s / 4): the explicit integration diverges"
+        )
+    d = abs(0.5 - m.model.ref_chord_fraction) * c + abs(g.wing_arm)
+    i_a = m_a * d * d + rho * math.pi * span * (c / 2) ** 4 / 8
+    if g.inertia < 2 * i_a:
+        out.append(
+            f"glider.inertia {g.inertia:g} kg m² is less than twice the wing's added "
+            f"inertia {i_a:.3g} kg m²: the explicit integration diverges"
+        )
+    speed = max(math.hypot(sim.initial_state[4], sim.initial_state[5]), 1.0)
+    dt = sim.dt
+    if rho > 0:
+        tau = g.mass / (rho * area * speed)
+        if dt > tau / 2:
+            out.append(
+                f"simulation.dt {dt:g} s is longer than half the lift's damping time "
+                f"m/(ρ S_w U) = {tau:.3g} s at the launch speed {speed:.3g} m/s"
+            )
+        omega = math.sqrt(rho * g.elevator_area * speed**2 * g.tail_arm / g.inertia)
+        if dt * omega > 1:
+            out.append(
+                f"simulation.dt {dt:g} s times the pitch frequency {omega:.3g} rad/s "
+                f"(ρ S_e U² l / I) is {dt * omega:.2g} > 1: the pitch integration diverges"
+            )
+    truth_steps = m.planner.horizon_steps * dt / m.sitl.truth_dt
+    if truth_steps > MAX_TRUTH_STEPS:
+        out.append(
+            f"sitl.truth_dt {m.sitl.truth_dt:g} s makes {truth_steps:.3g} truth steps over "
+            f"the {m.planner.horizon_steps * dt:g} s horizon (at most {MAX_TRUTH_STEPS}: "
+            f"use >= {m.planner.horizon_steps * dt / MAX_TRUTH_STEPS:.2g} s)"
+        )
+    return out
