@@ -20,6 +20,7 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # help texts carry units such as [s] and [m/s], not markup
 )
 
 LOG_DIR = Path("logs")
@@ -51,19 +52,58 @@ def fail(message: str, code: int = 2) -> None:
 
 
 def _load(mission_path: str, overrides: dict[str, Any]):
+    """The mission with command-line overrides; an error names the option it came from
+    (`--steps 0` is about --steps, whatever else was given)."""
     from vpm_taichi.missions import MissionError, load_mission, parse_mission
 
     try:
         mission = load_mission(mission_path)
-        if overrides:
-            data = mission.model_dump()
-            for dotted, value in overrides.items():
-                section, key = dotted.split(".")
-                data[section][key] = value
-            mission = parse_mission(data, f"option --{key.replace('_', '-')}")
     except MissionError as err:
         fail(str(err))
-    return mission
+    if not overrides:
+        return mission
+    data = mission.model_dump()
+    for dotted, value in overrides.items():
+        section, key = dotted.split(".")
+        data[section][key] = value
+    try:
+        return parse_mission(data, f"mission {mission_path}")
+    except MissionError as err:
+        named = [d for d in overrides if err.key == d or str(err).find(f" {d} ") >= 0]
+        if named:
+            option = "--" + named[0].split(".")[1].replace("_", "-")
+            fail(f"option {option} {overrides[named[0]]}: {str(err).split(': ', 1)[1]}")
+        fail(f"{err} (with {', '.join(f'{k} = {v}' for k, v in overrides.items())})")
+
+
+def _rerun_command(path: Path) -> str:
+    """The command that opens `path`: the viewer beside this Python when it is there (a venv
+    that was not activated), else plain `rerun`."""
+    exe = Path(sys.executable).parent / "rerun"
+    return f"{exe if exe.exists() else 'rerun'} {path}"
+
+
+def _writable_file(option: str, path: Path) -> None:
+    """A log path that is a folder or cannot be created is a one-line error before any work."""
+    if path.is_dir():
+        fail(f"{option} {path}: is a folder; give a file name (e.g. {path / 'run.rrd'})")
+
+
+def _load_plan(path: Path):
+    """A `vpm plan` file, or a one-line error (truncated, not a plan, not finite)."""
+    import zipfile
+
+    from vpm_taichi.perching import Plan
+
+    try:
+        plan = Plan.load(path)
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as err:
+        fail(f"--plan {path}: not a readable plan file ({str(err)[:80] or type(err).__name__})")
+    if not all(np.isfinite(a).all() for a in (plan.x_nominal, plan.u_nominal, plan.gains)):
+        fail(f"--plan {path}: its nominal or gains are not finite")
+    if not (isinstance(plan.dt, (int, float)) and 0 < plan.dt <= 0.1):
+        fail(f"--plan {path}: time step {plan.dt!r} is not a plan's")
+    return plan
 
 
 def write_json(path: Path, payload: object) -> None:
@@ -126,13 +166,10 @@ def simulate(
         if v is not None
     }
     flown = None
+    if out is not None:
+        _writable_file("--out", out)
     if plan_file is not None:
-        from vpm_taichi.perching import Plan
-
-        try:
-            flown = Plan.load(plan_file)
-        except (OSError, KeyError, ValueError) as err:
-            fail(f"--plan {plan_file}: not a readable plan file ({err})")
+        flown = _load_plan(plan_file)
         if motion is not Motion.glider:
             fail("--plan flies the glider: it cannot be combined with a prescribed --motion")
         if dt is not None and abs(dt - flown.dt) > 1e-12:
@@ -233,7 +270,7 @@ def simulate(
         f"{motion.value}: {n} steps of {sim_cfg.dt:g} s in {wall:.2f} s; final x_g = "
         + np.array2string(final, precision=3, separator=", ")
     )
-    typer.echo(f"log: {log_path}\nopen it with: rerun {log_path}")
+    typer.echo(f"log: {log_path}\nopen it with: {_rerun_command(log_path)}")
     if json_path is not None:
         write_json(json_path, summary)
 
@@ -359,6 +396,9 @@ def plan(
 ) -> None:
     """Plan the perch (MPPI over VPM rollouts) and its least-squares TVLQR policy."""
     m = _load(mission, {})
+    for option, path in (("--out", out), ("--log", log), ("--figure", figure)):
+        if path is not None:
+            _writable_file(option, path)
     from vpm_taichi import runtime
 
     runtime.init(arch.value, "f32", threads)
@@ -447,7 +487,7 @@ def plan(
         summary["sweep"] = sw.summary()
         summary["figure"] = str(fig)
     recording.close_recording(rec)
-    typer.echo(f"plan: {out}\nlog: {log}\nopen it with: rerun {log}")
+    typer.echo(f"plan: {out}\nlog: {log}\nopen it with: {_rerun_command(log)}")
     if json_path is not None:
         write_json(json_path, summary)
 
@@ -472,7 +512,9 @@ def fly(
         ),
     ] = ConditionChoice.mission,
     trials: Annotated[int, typer.Option(min=1, max=1000, help="Flights per condition.")] = 1,
-    seed: Annotated[int, typer.Option(help="First seed (SITL launch, noise, operator).")] = 0,
+    seed: Annotated[
+        int, typer.Option(min=0, max=2**32 - 1, help="First seed (SITL launch, noise, operator).")
+    ] = 0,
     fast: Annotated[
         bool, typer.Option("--fast/--realtime", help="Lock-step SITL instead of real time.")
     ] = False,
@@ -522,10 +564,7 @@ def fly(
     from vpm_taichi import perching
 
     if plan_file is not None:
-        try:
-            plan0 = perching.Plan.load(plan_file)
-        except (OSError, KeyError, ValueError) as err:
-            fail(f"--plan {plan_file}: not a readable plan file ({err})")
+        plan0 = _load_plan(plan_file)
     else:
         typer.echo("planning the perch before launch ...", err=True)
         plan0 = flight.offline_plan(m, perching.PerchPlanner(sim, perching.settings_from(m)))
@@ -561,11 +600,9 @@ def fly(
     typer.echo("condition       median   mean    std [cm]   late replans")
     for c, logs in results.items():
         e = 100 * np.array([f.final_error for f in logs])
-        late = [f.replan_stats()["late_share"] for f in logs]
-        typer.echo(
-            f"{c:>13}  {np.median(e):6.1f} {e.mean():6.1f} {e.std():6.1f}     "
-            f"{100 * np.mean(late):.0f}%"
-        )
+        late = [s for f in logs if (s := f.replan_stats()["late_share"]) is not None]
+        shown = f"{100 * np.mean(late):.0f}%" if late else "- (none answered)"
+        typer.echo(f"{c:>13}  {np.median(e):6.1f} {e.mean():6.1f} {e.std():6.1f}     {shown}")
         summary["conditions"][c] = {
             "final_error_m": [f.final_error for f in logs],
             "median_m": float(np.median(e) / 100),
@@ -583,7 +620,7 @@ def fly(
         summary["figures"] = [str(p) for p in figs]
         typer.echo("figures: " + ", ".join(str(p) for p in figs))
     first = out_dir / f"{conds[0]}-00.rrd"
-    typer.echo(f"logs: {out_dir}\nopen the first flight with: rerun {first}")
+    typer.echo(f"logs: {out_dir}\nopen the first flight with: {_rerun_command(first)}")
     if json_path is not None:
         write_json(json_path, summary)
     if failure:
@@ -595,7 +632,9 @@ def fly(
         raise typer.Exit(1)
 
 
-validate_app = typer.Typer(help="Check the model: classical aerodynamics, flight logs.")
+validate_app = typer.Typer(
+    help="Check the model: classical aerodynamics, flight logs.", rich_markup_mode=None
+)
 app.add_typer(validate_app, name="validate")
 
 
@@ -631,7 +670,9 @@ def validate_theory(
         fail(f"--out {out_dir}: cannot write ({err.strerror or err})", 1)
     recording.log_theory(rec, rep)
     recording.close_recording(rec)
-    typer.echo(f"figures: {', '.join(map(str, figs))}\nlog: rerun {out_dir / 'theory.rrd'}")
+    typer.echo(
+        f"figures: {', '.join(map(str, figs))}\nlog: {_rerun_command(out_dir / 'theory.rrd')}"
+    )
     if json_path is not None:
         write_json(json_path, [asdict(r) for r in rep.rows])
     failed = [r for r in rep.rows if not r.ok]
@@ -684,6 +725,8 @@ def validate_flight(
         np.concatenate([c.vpm for c in comps]),
         np.concatenate([c.flat_plate for c in comps]),
     ).stats()
+    if not all(math.isfinite(v) for st in pooled.values() for v in (st["mean"], st["std"])):
+        fail("the replay's statistics are not finite: the flight data are not a glider's")
     typer.echo(f"{'model':12} {'mean':>8} {'std':>8}   paper mean   paper std   [m/s²], n samples")
     for name, st in pooled.items():
         typer.echo(
@@ -699,7 +742,7 @@ def validate_flight(
         fail(f"--out {out_dir}: cannot write ({err.strerror or err})", 1)
     recording.log_flight_check(rec, comps)
     recording.close_recording(rec)
-    typer.echo(f"figure: {fig}\nlog: rerun {out_dir / 'flight.rrd'}")
+    typer.echo(f"figure: {fig}\nlog: {_rerun_command(out_dir / 'flight.rrd')}")
     if json_path is not None:
         per = {c.source: c.stats() for c in comps}
         write_json(json_path, {"pooled": pooled, "per_flight": per, "paper": fc.PAPER})

@@ -60,7 +60,8 @@ def experiment_figures(results: dict, target, out_dir: Path, stem: str) -> list[
     paths = []
     conds = [c for c in CONDITION_COLORS if c in results]
     fig, ax = plt.subplots(figsize=(5.5, 4))
-    ax.boxplot([[100 * f.final_error for f in results[c]] for c in conds], tick_labels=conds)
+    errors = [[100 * f.final_error for f in results[c]] for c in conds]
+    ax.boxplot([[e for e in es if np.isfinite(e)] for es in errors], tick_labels=conds)
     ax.set_ylabel("final position error [cm]")
     ax.set_title("Final position error per condition")
     paths.append(_save(fig, out_dir / f"{stem}-final-error.png"))
@@ -68,6 +69,8 @@ def experiment_figures(results: dict, target, out_dir: Path, stem: str) -> list[
     for c in conds:
         for i, f in enumerate(results[c]):
             tr = np.asarray(f.truth or f.estimate)
+            if tr.ndim != 2 or not len(tr):
+                continue  # a flight that ended before its first frame
             ax.plot(
                 tr[:, 0], tr[:, 1], color=CONDITION_COLORS[c], lw=0.8, label=c if i == 0 else None
             )

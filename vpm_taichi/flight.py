@@ -86,7 +86,7 @@ class FlightLog:
             "requested": len(self.replans),
             "answered": len(done),
             "late": len(late),
-            "late_share": len(late) / len(done) if done else 0.0,
+            "late_share": len(late) / len(done) if done else None,  # none answered: unknown
             "compute_s_median": float(np.median([r.compute_s for r in done])) if done else None,
         }
 

@@ -10,12 +10,20 @@ one.
 CSV format (header required, SI units, one row per mocap frame):
 ``t, x, z, theta`` and either ``phi`` (elevator angle [rad]) or ``elevator_cmd`` (commanded
 elevator angle [rad], passed through the servo model's rate limit); ``t`` strictly
-increasing; no empty or non-numeric cells.
+increasing; no empty or non-numeric cells. Header names are matched without case or
+surrounding spaces. UTF-8 (with or without the BOM Excel writes) or UTF-16 with its BOM;
+anything else is refused as not text. Times are taken relative to the first row.
+
+What is refused, each with one line naming the row, the column or the rate it found: a
+sampling rate outside 10 Hz–10 kHz (a time column in ms or µs), positions beyond ±10 km or
+angles beyond ±100 rad, more than `MAX_ROWS` rows, a replay longer than
+`MAX_REPLAY_STEPS` model steps, and a replay whose accelerations are not finite.
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import math
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -35,8 +43,36 @@ SKIP_STEPS = 5
 PAPER = {"VPM": {"mean": 0.5, "std": 4.7}, "flat plate": {"mean": 3.9, "std": 5.4}}
 
 
+#: Bounds on what a flight file may ask for (a perch is ~1 s at 120 Hz: ~120 rows).
+MAX_CSV_BYTES = 64 * 1024 * 1024
+MAX_ROWS = 1_000_000
+MAX_REPLAY_STEPS = 20_000
+RATE_HZ = (10.0, 10_000.0)
+MAX_POSITION_M = 1e4
+MAX_ANGLE_RAD = 100.0
+MAX_ACCELERATION = 1e6  # m/s²: beyond this a replay has diverged, whatever the input
+
+
 class FlightDataError(ValueError):
     """A flight file that cannot be used; str() is the one-line message."""
+
+
+def _decode(raw: bytes, path: Path) -> str:
+    """Text of a CSV: UTF-16 by its BOM, else UTF-8 with or without a BOM."""
+    try:
+        if raw[:2] in (b"\xff\xfe", b"\xfe\xff"):
+            return raw.decode("utf-16")
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError as err:
+        raise FlightDataError(
+            f"{path}: not a text CSV (undecodable byte 0x{raw[err.start]:02x} at offset "
+            f"{err.start})"
+        ) from None
+
+
+def _short(value: object, limit: int = 40) -> str:
+    r = repr(value)
+    return r if len(r) <= limit else r[: limit - 3] + "..."
 
 
 @dataclass
@@ -53,45 +89,83 @@ class Trajectory:
 
 def read_csv(path: Path, elevator_rate_max: float = 13.0) -> Trajectory:
     try:
-        f = open(path, newline="")
+        with open(path, "rb") as f:
+            raw = f.read(MAX_CSV_BYTES + 1)
     except OSError as err:
-        raise FlightDataError(f"{path}: cannot read ({err.strerror})") from None
-    with f:
-        reader = csv.reader(f)
-        header = [h.strip() for h in next(reader, [])]
-        missing = [c for c in REQUIRED if c not in header]
-        if missing:
-            raise FlightDataError(f"{path}: missing column {missing[0]!r} (header: {header})")
-        elev = "phi" if "phi" in header else "elevator_cmd" if "elevator_cmd" in header else None
-        if elev is None:
-            raise FlightDataError(f"{path}: missing column 'phi' (or 'elevator_cmd')")
-        cols = [*REQUIRED, elev]
-        idx = [header.index(c) for c in cols]
-        rows = []
-        for n, row in enumerate(reader, start=2):
-            try:
-                vals = [float(row[i]) for i in idx]
-            except (ValueError, IndexError):
-                bad = next(
-                    (
-                        c
-                        for c, i in zip(cols, idx, strict=True)
-                        if i >= len(row) or not _num(row[i])
-                    ),
-                    "?",
-                )
-                raise FlightDataError(f"{path}: row {n}, column {bad!r}: not a number") from None
-            for c, v in zip(cols, vals, strict=True):
-                if not math.isfinite(v):
-                    raise FlightDataError(f"{path}: row {n}, column {c!r}: {v} is not finite")
-            if rows and vals[0] <= rows[-1][0]:
-                raise FlightDataError(f"{path}: row {n}, column 't': time does not increase")
-            rows.append(vals)
+        raise FlightDataError(f"{path}: cannot read ({err.strerror or err})") from None
+    if len(raw) > MAX_CSV_BYTES:
+        raise FlightDataError(f"{path}: larger than {MAX_CSV_BYTES >> 20} MiB")
+    text = _decode(raw, path)
+    try:
+        return _parse_csv(io.StringIO(text, newline=""), path, elevator_rate_max)
+    except csv.Error as err:  # a NUL byte, a field over the csv module's limit
+        raise FlightDataError(f"{path}: not a readable CSV ({_short(str(err), 60)})") from None
+
+
+def _parse_csv(f: io.StringIO, path: Path, elevator_rate_max: float) -> Trajectory:
+    reader = csv.reader(f)
+    header = [h.strip().strip("\ufeff").strip().lower() for h in next(reader, [])]
+    missing = [c for c in REQUIRED if c not in header]
+    if missing:
+        shown = _short(header[:8], 80)
+        raise FlightDataError(f"{path}: missing column {missing[0]!r} (header: {shown})")
+    elev = "phi" if "phi" in header else "elevator_cmd" if "elevator_cmd" in header else None
+    if elev is None:
+        raise FlightDataError(f"{path}: missing column 'phi' (or 'elevator_cmd')")
+    cols = [*REQUIRED, elev]
+    idx = [header.index(c) for c in cols]
+    rows = []
+    for n, row in enumerate(reader, start=2):
+        try:
+            vals = [float(row[i]) for i in idx]
+        except (ValueError, IndexError):
+            bad = next(
+                (c for c, i in zip(cols, idx, strict=True) if i >= len(row) or not _num(row[i])),
+                "?",
+            )
+            raise FlightDataError(f"{path}: row {n}, column {bad!r}: not a number") from None
+        for c, v in zip(cols, vals, strict=True):
+            if not math.isfinite(v):
+                raise FlightDataError(f"{path}: row {n}, column {c!r}: {v} is not finite")
+        if rows and vals[0] <= rows[-1][0]:
+            raise FlightDataError(f"{path}: row {n}, column 't': time does not increase")
+        _check_magnitudes(path, f"row {n}", dict(zip(cols, vals, strict=True)))
+        rows.append(vals)
+        if len(rows) > MAX_ROWS:
+            raise FlightDataError(f"{path}: more than {MAX_ROWS} rows")
     if len(rows) < 25:
         raise FlightDataError(f"{path}: {len(rows)} rows; need at least 25 frames")
     a = np.array(rows)
+    a[:, 0] -= a[0, 0]  # relative times: an epoch-stamped export keeps its resolution
+    if not (np.diff(a[:, 0]) > 0).all():
+        raise FlightDataError(f"{path}: column 't': times too close to tell apart")
+    check_sampling(str(path), a[:, 0])
     phi = a[:, 4] if elev == "phi" else _servo(a[:, 0], a[:, 4], elevator_rate_max)
     return Trajectory(str(path), a[:, 0], a[:, 1], a[:, 2], a[:, 3], phi)
+
+
+def _check_magnitudes(path, where: str, vals: dict[str, float]) -> None:
+    for c, v in vals.items():
+        limit = MAX_POSITION_M if c in ("x", "z") else MAX_ANGLE_RAD if c != "t" else None
+        if limit is not None and abs(v) > limit:
+            unit = "m" if c in ("x", "z") else "rad"
+            raise FlightDataError(
+                f"{path}: {where}, column {c!r}: {v:g} is beyond ±{limit:g} {unit}"
+            )
+
+
+def check_sampling(source: str, t: np.ndarray) -> float:
+    """The sampling rate [Hz] of the time column (median interval), refused outside
+    `RATE_HZ`: a column in ms or µs shows up here, not as a replay that never ends."""
+    rate = 1.0 / float(np.median(np.diff(t)))
+    lo, hi = RATE_HZ
+    if not lo <= rate <= hi:
+        hint = " (is t in ms or µs? it must be seconds)" if rate < lo else ""
+        raise FlightDataError(
+            f"{source}: column 't' samples at {rate:.3g} Hz, outside {lo:g} Hz–"
+            f"{hi / 1000:g} kHz{hint}"
+        )
+    return rate
 
 
 def _num(s: str) -> bool:
@@ -152,6 +226,12 @@ def read_recording(path: Path) -> Trajectory:
     tp, p = get(phi_key)
     keep = np.concatenate([[True], np.diff(t) > 0])
     t, x, z, th = t[keep], x[keep], z[keep], th[keep]
+    if len(t) < 25:
+        raise FlightDataError(f"{path}: {len(t)} mocap frames; need at least 25")
+    for name, v in (("x", x), ("z", z), ("theta", th), ("phi", p)):
+        if not np.isfinite(v).all():
+            raise FlightDataError(f"{path}: the {name} series is not finite")
+    check_sampling(str(path), t)
     return Trajectory(str(path), t, x, z, th, np.interp(t, tp, p))
 
 
@@ -189,6 +269,14 @@ def replay(
     if window % 2 == 0 or window <= order:
         raise FlightDataError(f"window {window} must be odd and larger than the order {order}")
     t = traj.t
+    if len(t) < window + 2:
+        raise FlightDataError(f"{traj.source}: {len(t)} frames; the window needs {window + 2}")
+    steps = (t[-1] - t[0]) / dt
+    if steps > MAX_REPLAY_STEPS:
+        raise FlightDataError(
+            f"{traj.source}: {t[-1] - t[0]:.4g} s of flight is {steps:.3g} replay steps of "
+            f"{dt:g} s (at most {MAX_REPLAY_STEPS})"
+        )
     meas = {
         k: [savgol(t, y, window, order, d) for d in (0, 1, 2)]
         for k, y in (("x", traj.x), ("z", traj.z), ("theta", traj.theta))
@@ -222,4 +310,12 @@ def replay(
         a = (res.force[0] + fe) / glider.mass - np.array([0.0, glider.gravity])
         out[name] = (a * normal).sum(-1)
     k = SKIP_STEPS  # the replayed wake starts from rest: drop its impulsive start
+    for name, a in (("measured", measured), ("VPM", out["vpm"]), ("flat plate", out["flat_plate"])):
+        bad = ~np.isfinite(a[k:]) | (np.abs(a[k:]) > MAX_ACCELERATION)
+        if bad.any():
+            at = t_model[k:][np.argmax(bad)]
+            raise FlightDataError(
+                f"{traj.source}: the {name} acceleration is not finite or beyond "
+                f"{MAX_ACCELERATION:g} m/s² from t = {at:.3f} s: not a glider's motion"
+            )
     return Comparison(traj.source, t_model[k:], measured[k:], out["vpm"][k:], out["flat_plate"][k:])
