@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 import sys
 import time
 from datetime import datetime
@@ -74,6 +75,11 @@ def _load(mission_path: str, overrides: dict[str, Any]):
             option = "--" + named[0].split(".")[1].replace("_", "-")
             fail(f"option {option} {overrides[named[0]]}: {str(err).split(': ', 1)[1]}")
         fail(f"{err} (with {', '.join(f'{k} = {v}' for k, v in overrides.items())})")
+
+
+def _exit_code(err: BaseException) -> int:
+    """130 for Ctrl-C (the shell's convention for SIGINT), 1 for any other interruption."""
+    return 130 if isinstance(err, KeyboardInterrupt) else 1
 
 
 def _rerun_command(path: Path) -> str:
@@ -560,27 +566,65 @@ def fly(
         fail(f"condition {conds[-1]}: mission {mission} has no disturbance section")
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     out_dir = out or LOG_DIR / f"fly-{stamp}"
+    if out_dir.exists() and not out_dir.is_dir():
+        fail(f"--out {out_dir}: is a file; give a folder")
     sim = scenarios.simulator_for(m)
     from vpm_taichi import perching
+    from vpm_taichi.controller import plan_is_finite
+    from vpm_taichi.hardware import HardwareError
 
-    if plan_file is not None:
-        plan0 = _load_plan(plan_file)
-    else:
-        typer.echo("planning the perch before launch ...", err=True)
-        plan0 = flight.offline_plan(m, perching.PerchPlanner(sim, perching.settings_from(m)))
+    # SIGTERM ends a flight as Ctrl-C does (neutral, log, summary), with exit 1.
+    def _terminate(signum, frame):
+        raise flight.FlightInterrupted("SIGTERM")
+
+    previous = signal.signal(signal.SIGTERM, _terminate)
+    hw: dict = {}
+    try:
+        if m.backend == "hardware":  # before planning: a missing port costs seconds
+            typer.echo("checking the relay and the motion capture ...", err=True)
+            try:
+                hw["link"], hw["mocap"] = flight.connect_hardware(m)
+            except HardwareError as err:
+                fail(f"cannot start the flight: {err}", 1)
+        if plan_file is not None:
+            plan0 = _load_plan(plan_file)
+        else:
+            typer.echo("planning the perch before launch ...", err=True)
+            plan0 = flight.offline_plan(m, perching.PerchPlanner(sim, perching.settings_from(m)))
+            if not plan_is_finite(plan0):
+                fail(
+                    f"mission {mission}: the pre-launch plan is not finite (its rollouts "
+                    "diverge): check the glider and simulation sections"
+                )
+    except (KeyboardInterrupt, flight.FlightInterrupted) as err:
+        for part in hw.values():
+            part.close()
+        signal.signal(signal.SIGTERM, previous)
+        name = getattr(err, "signal_name", "Ctrl-C")
+        fail(f"interrupted ({name}) before launch: nothing was flown", _exit_code(err))
     results: dict[str, list] = {c: [] for c in conds}
     failure = None
     for c in conds:
         for i in range(trials):
-            log = flight.fly(m, condition=c, seed=seed + i, fast=fast, plan=plan0, threads=threads)
+            log = flight.fly(
+                m,
+                condition=c,
+                seed=seed + i,
+                fast=fast,
+                plan=plan0,
+                threads=threads,
+                link=hw.get("link"),
+                mocap=hw.get("mocap"),
+                on_armed=lambda msg: typer.echo(msg, err=True),
+            )
             results[c].append(log)
             path = out_dir / f"{c}-{i:02d}.rrd"
             try:
                 rec = recording.open_recording(path, blueprint=recording.flight_blueprint())
                 recording.log_flight(rec, log, sim.glider, sim.layout)
                 recording.close_recording(rec)
-            except OSError as err:
-                fail(f"--out {out_dir}: cannot write ({err.strerror or err})", 1)
+            except (OSError, RuntimeError) as err:
+                fail(f"--out {out_dir}: cannot write ({getattr(err, 'strerror', None) or err})", 1)
             rs, ls = log.replan_stats(), log.loop_stats()
             extra = f", loop {ls['rate_hz']:.0f} Hz ± {ls['jitter_ms_std']:.1f} ms" if ls else ""
             trig = f"{log.trigger_t:.3f} s" if log.trigger_t is not None else "-"
@@ -596,6 +640,7 @@ def fly(
                 typer.echo(f"{'':>13} trial {i:2d} aborted: {log.aborted}")
         if failure:
             break
+    signal.signal(signal.SIGTERM, previous)
     summary = {"mission": mission, "fast": fast, "trials": trials, "conditions": {}}
     typer.echo("condition       median   mean    std [cm]   late replans")
     for c, logs in results.items():
@@ -625,11 +670,12 @@ def fly(
         write_json(json_path, summary)
     if failure:
         typer.echo(f"error: flight aborted: {failure.aborted}", err=True)
+        code = 130 if failure.interrupted == "SIGINT" else 1
         if failure.hardware_reader:
             sys.stdout.flush()
             sys.stderr.flush()
-            os._exit(1)  # the mocap SDK's thread would abort the interpreter at exit
-        raise typer.Exit(1)
+            os._exit(code)  # the mocap SDK's thread would abort the interpreter at exit
+        raise typer.Exit(code)
 
 
 validate_app = typer.Typer(

@@ -1,17 +1,22 @@
 """`vpm fly` in software in the loop, and its failures as a user meets them."""
 
 import json
+import os
 import subprocess
 import sys
 import textwrap
+import tty
 
 import numpy as np
+import pytest
+import serial
 from rerun.chunk import RrdReader
 from typer.testing import CliRunner
 
 from cli import app
 from vpm_taichi import flight, perching, scenarios
 from vpm_taichi.missions import load_mission, parse_mission
+from vpm_taichi.protocol import FrameDecoder
 
 SMALL = {
     "planner": {"samples": 64, "offline_iterations": 10},
@@ -23,7 +28,10 @@ SMALL = {
 def _mission(base="perch_disturbed.yaml", **extra):
     data = load_mission(base).model_dump()
     for section, values in {**SMALL, **extra}.items():
-        data[section].update(values)
+        if isinstance(values, dict):
+            data[section].update(values)
+        else:
+            data[section] = values
     return parse_mission(data)
 
 
@@ -108,13 +116,15 @@ def _hardware_mission(tmp_path, port, mocap_host="127.0.0.1:9"):
     return p
 
 
-def test_missing_serial_port_is_one_line_and_exit_1(tmp_path):
+def test_missing_serial_port_is_one_line_and_exit_1_before_planning(tmp_path):
     mission = _hardware_mission(tmp_path, "/dev/ttyNOPE")
     res = CliRunner().invoke(app, ["fly", "-m", str(mission), "--out", str(tmp_path / "o")])
     assert res.exit_code == 1
-    assert "serial port /dev/ttyNOPE: cannot open" in res.stderr
-    assert "Traceback" not in res.stderr
-    assert (tmp_path / "o" / "undisturbed-00.rrd").exists()  # what was recorded is kept
+    last = res.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: cannot start the flight: serial port /dev/ttyNOPE: cannot open")
+    assert "planning" not in res.stderr and "Traceback" not in res.stderr
+    assert "nan" not in res.stdout  # no results table of a flight that never was
+    assert not (tmp_path / "o").exists()
 
 
 def test_unreachable_mocap_times_out_with_one_line(tmp_path):
@@ -155,9 +165,9 @@ def test_unreachable_mocap_times_out_with_one_line(tmp_path):
     )
     code, last = out.stdout.strip().splitlines()[-2:]
     assert code == "1", out.stdout + out.stderr
-    assert last.startswith("error: flight aborted: mocap vicon at 127.0.0.1:")
+    assert last.startswith("error: cannot start the flight: mocap vicon at 127.0.0.1:")
     assert "no frame" in last
-    assert (tmp_path / "o" / "undisturbed-00.rrd").exists()
+    assert not (tmp_path / "o").exists()  # checked before planning: nothing was flown
 
 
 def test_bad_mission_for_fly_exits_2(tmp_path):
@@ -175,3 +185,93 @@ def test_oracle_condition_injects_the_true_ring_when_fired():
     assert log.aborted is None
     assert log.ring_fired_t <= log.injected_t < log.ring_fired_t + 1.5 / 120  # the next frame
     assert log.trigger_t > log.injected_t  # the sensor only hears it later
+
+
+FAULT_RUN = """
+import os, signal, subprocess, sys, time
+fault, mission, out, js = sys.argv[1:5]
+p = subprocess.Popen([sys.executable, "-m", "cli", "fly", "-m", mission, "--out", out,
+                      "--json", js], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                     start_new_session=True)  # its own process group, as on a terminal
+err = []
+for line in p.stderr:  # wait for the launch, then strike mid-flight
+    err.append(line)
+    if line.startswith("launch:"):
+        break
+time.sleep(0.25)
+if fault == "SIGINT":  # Ctrl-C reaches the whole foreground group, planner included
+    os.killpg(p.pid, signal.SIGINT)
+elif fault == "SIGTERM":
+    os.kill(p.pid, signal.SIGTERM)
+else:  # the planner process dies (our grandchild: spawned by multiprocessing)
+    kids = open(f"/proc/{p.pid}/task/{p.pid}/children").read().split()
+    planner = [k for k in kids if b"spawn_main" in open(f"/proc/{k}/cmdline", "rb").read()]
+    os.kill(int(planner[0]), signal.SIGKILL)
+stdout, rest = p.communicate(timeout=60)
+print(p.returncode)
+sys.stdout.write("".join(err) + rest)
+"""
+
+
+@pytest.mark.parametrize(
+    "fault, code, reason",
+    [
+        ("planner", 1, "the planner process died (exit code -9)"),
+        ("SIGINT", 130, "interrupted (Ctrl-C)"),
+        ("SIGTERM", 1, "terminated (SIGTERM)"),
+    ],
+)
+def test_faults_mid_flight_end_it_with_neutral_a_log_and_one_line(tmp_path, fault, code, reason):
+    """Real time, the planner in its own process: each fault ends the flight, the log and
+    the summary are written, the last line says why, and nothing prints a traceback."""
+    mission = tmp_path / "m.yaml"
+    mission.write_text(
+        "planner: {samples: 32, offline_iterations: 3, horizon_steps: 150}\n"
+        "policy: {samples: 16}\n"
+        "controller: {replan_samples: 16, replan_fit_samples: 16, replan_iterations: 1,"
+        " safety_box: [-10, 20, -10, 10]}\n"
+    )
+    out, js = tmp_path / "o", tmp_path / "o.json"
+    res = subprocess.run(
+        [sys.executable, "-c", FAULT_RUN, fault, str(mission), str(out), str(js)],
+        capture_output=True,
+        text=True,
+        timeout=240,
+        cwd=str(flight.__file__).rsplit("/vpm_taichi", 1)[0],
+    )
+    lines = res.stdout.splitlines()
+    assert lines[0] == str(code), res.stdout + res.stderr
+    assert lines[-1] == f"error: flight aborted: {reason}", res.stdout
+    assert "Traceback" not in res.stdout and "Aborted" not in res.stdout
+    summary = json.loads(js.read_text())["conditions"]["undisturbed"]
+    assert summary["aborted"] == [reason]
+    frames = [c for c in RrdReader(out / "undisturbed-00.rrd").stream()]
+    assert any(c.entity_path == "/plots/elevator/command_deg" for c in frames)
+
+
+def test_nan_mocap_pose_is_its_own_abort_reason(tmp_path):
+    """The motioncapture mock streams a NaN pose: the flight never arms on it (a NaN ẋ never
+    exceeds the launch speed), it aborts naming the pose, and the relay gets neutral."""
+    from vpm_taichi.hardware import MocapClient, MocapConfig, RelayConfig, RelayLink
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    port = serial.Serial(os.ttyname(slave), timeout=0.05)  # opening flushes: READY after
+    os.write(master, b"READY vpm-relay 1\r\n")
+    link = RelayLink(RelayConfig(port=os.ttyname(slave), ready_timeout_s=2.0), port=port)
+    link.open()
+    body = (("rigid_bodies", "glider(nan,0.2,nan,1,0,0,0)"), ("frequency", "120"))
+    mocap = MocapClient(MocapConfig(system="mock", extra=body))
+    mocap.connect()
+    m = _mission("perch.yaml", backend="hardware")
+    sim = scenarios.simulator_for(m)
+    plan = flight.offline_plan(m, perching.PerchPlanner(sim, perching.settings_from(m)))
+    log = flight.fly(m, plan=plan, link=link, mocap=mocap, fast=True)
+    assert log.aborted.startswith("mocap pose not finite on the launcher: x = nan m")
+    assert log.fatal and log.neutral_sent and not log.t
+    dec = FrameDecoder()
+    os.set_blocking(master, False)
+    frames = dec.feed(os.read(master, 4096))
+    assert frames and frames[-1].channels() == [1500] * 8  # neutral on the way out
+    os.close(master)
+    os.close(slave)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import multiprocessing as mp
+import signal
 import time
 from dataclasses import dataclass, field
 
@@ -28,6 +29,11 @@ from .rollout import BatchState, FeedbackLaw, Simulator
 
 class PlannerError(RuntimeError):
     """The planning process failed; str() is the one-line message."""
+
+
+def plan_is_finite(plan: Plan) -> bool:
+    """Nominal, input and gains all finite: the policy's command stays finite over the plan."""
+    return all(np.isfinite(a).all() for a in (plan.x_nominal, plan.u_nominal, plan.gains))
 
 
 @dataclass(frozen=True)
@@ -173,6 +179,9 @@ class NMPC:
             return False
         log.compute_s = reply.compute_s
         log.nominal, log.projected = reply.plan.x_nominal, reply.projected
+        if not plan_is_finite(reply.plan):  # a diverged rollout must never reach the servo
+            log.skipped = "plan not finite"
+            return False
         if t > reply.start_step * self.dt + 1e-9:
             log.late = True
             return False
@@ -192,25 +201,38 @@ class NMPC:
 
 
 def _planner_main(conn, mission_data: dict, threads: int | None, iterations: int) -> None:
-    from . import perching, runtime, scenarios
-    from .missions import parse_mission
+    """The planner process. Ctrl-C is the control process's to handle (it sends neutral and
+    writes the log, then closes us), so SIGINT is ignored here; any error goes back over
+    the pipe as one line instead of a traceback on the operator's terminal."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        from . import perching, runtime, scenarios
+        from .missions import parse_mission
 
-    runtime.init("cpu", "f32", threads)
-    mission = parse_mission(mission_data)
-    sim = scenarios.simulator_for(mission)
-    planner = perching.PerchPlanner(sim, perching.replan_settings_from(mission))
-    min_steps = ControllerConfig().min_replan_steps
-    x0 = np.asarray(mission.simulation.initial_state, float)  # compile before launch
-    n = mission.planner.horizon_steps
-    warm = planner.plan(sim.initial_state(x0), np.zeros(n), iterations=1)
-    sim.rollout(sim.initial_state(x0), np.zeros((1, 2)), feedback=warm.feedback_law())
-    conn.send("ready")
-    while True:
-        req = conn.recv()
-        if req is None:
-            return
-        reply = replan(planner, req, iterations, min_steps)
-        conn.send((req.id, reply))
+        runtime.init("cpu", "f32", threads)
+        mission = parse_mission(mission_data)
+        sim = scenarios.simulator_for(mission)
+        planner = perching.PerchPlanner(sim, perching.replan_settings_from(mission))
+        min_steps = ControllerConfig().min_replan_steps
+        x0 = np.asarray(mission.simulation.initial_state, float)  # compile before launch
+        n = mission.planner.horizon_steps
+        warm = planner.plan(sim.initial_state(x0), np.zeros(n), iterations=1)
+        sim.rollout(sim.initial_state(x0), np.zeros((1, 2)), feedback=warm.feedback_law())
+        conn.send("ready")
+        while True:
+            req = conn.recv()
+            if req is None:
+                return
+            reply = replan(planner, req, iterations, min_steps)
+            conn.send((req.id, reply))
+    except (EOFError, BrokenPipeError):
+        return  # the control process is gone
+    except Exception as err:  # noqa: BLE001 - every failure is reported, as one line
+        line = (str(err).splitlines() or [""])[0][:160]
+        try:
+            conn.send(("error", f"{type(err).__name__}: {line}"))
+        except (OSError, BrokenPipeError):
+            pass
 
 
 @dataclass
@@ -234,24 +256,44 @@ class PlannerProcess:
         )
         self._proc.start()
         try:
-            ready = self._conn.poll(timeout) and self._conn.recv() == "ready"
-        except EOFError:
-            ready = False
-        if not ready:
-            raise PlannerError("the planner process did not start (see its output above)")
+            first = self._conn.recv() if self._conn.poll(timeout) else None
+        except (EOFError, OSError):
+            first = None
+        if isinstance(first, tuple) and first[:1] == ("error",):
+            raise PlannerError(f"the planner process failed to start: {first[1]}")
+        if first != "ready":
+            raise PlannerError(f"the planner process did not start ({self._exit()})")
+
+    def _exit(self) -> str:
+        self._proc.join(0.5)
+        code = self._proc.exitcode
+        return "still running" if code is None else f"exit code {code}"
 
     def submit(self, req: ReplanRequest) -> bool:
         if self.busy is not None:
             return False
-        self._conn.send(req)
+        try:
+            self._conn.send(req)
+        except (OSError, EOFError):
+            raise PlannerError(f"the planner process died ({self._exit()})") from None
         self.busy = req.id
         return True
 
     def poll(self) -> list[tuple[int, ReplanReply | None]]:
+        """Replies that have arrived. PlannerError when the planner failed or died: a dead
+        process shows as the end of its pipe (its exit code says how it ended)."""
         out = []
-        while self._conn.poll():
-            out.append(self._conn.recv())
-            self.busy = None
+        try:
+            while self._conn.poll():
+                msg = self._conn.recv()
+                if isinstance(msg, tuple) and msg[:1] == ("error",):
+                    raise PlannerError(f"the planner failed: {msg[1]}")
+                out.append(msg)
+                self.busy = None
+        except (EOFError, OSError):
+            raise PlannerError(f"the planner process died ({self._exit()})") from None
+        if self.busy is not None and not self._proc.is_alive():
+            raise PlannerError(f"the planner process died ({self._exit()})")
         return out
 
     def close(self) -> None:

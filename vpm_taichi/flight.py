@@ -6,6 +6,11 @@ angle over the serial link. `fast=True` runs lock-step in simulated time (determ
 seed, the planner inline with its reply taking effect after the modeled latency); otherwise
 the loop runs in real time against the wall clock with the planner in its own process.
 On every exit the elevator goes neutral and the port is closed.
+
+Faults end the flight, never the log: a hardware or planner failure, a pose or estimate that
+is not finite, Ctrl-C (KeyboardInterrupt) and SIGTERM (`FlightInterrupted`, raised by the
+CLI's handler) each set `FlightLog.aborted` and `fatal`; the elevator goes neutral, the
+planner process is closed, and `fly` returns what was recorded.
 """
 
 from __future__ import annotations
@@ -33,6 +38,17 @@ from .missions import Mission
 from .sitl import SimWorld
 
 CONDITIONS = ("undisturbed", "uncompensated", "compensated")
+
+
+class FlightInterrupted(BaseException):
+    """A signal that ends the flight (SIGTERM): raised by a handler, caught by `fly`.
+    A BaseException, as KeyboardInterrupt is, so that no `except Exception` swallows it."""
+
+    def __init__(self, signal_name: str) -> None:
+        super().__init__(signal_name)
+        self.signal_name = signal_name
+
+
 #: SITL diagnostic: the true ring enters the controller's model when it is fired (no sensor).
 ORACLE = "oracle"
 
@@ -65,6 +81,8 @@ class FlightLog:
     plan: perching.Plan | None = None
     hardware_reader: bool = False
     fatal: bool = False  # a hardware or planner failure (a safety-box abort is an outcome)
+    interrupted: str | None = None  # "SIGINT" (Ctrl-C) or "SIGTERM" ended the flight
+    neutral_sent: bool = False  # the closing neutral frame was written to the relay
 
     @property
     def final_state(self) -> np.ndarray | None:
@@ -149,9 +167,14 @@ def fly(
     plan: perching.Plan | None = None,
     threads: int | None = 1,
     record_wake: bool = True,
+    link: RelayLink | None = None,
+    mocap: MocapClient | None = None,
+    on_armed=None,
 ) -> FlightLog:
     """Fly one perch. A hardware problem ends the flight: the log keeps what was recorded
-    until then and says why in `FlightLog.aborted`."""
+    until then and says why in `FlightLog.aborted`. Hardware: `link` and `mocap` may come
+    already open (`connect_hardware`, checked before planning); `on_armed(message)` is called
+    when the glider is tracked on the launcher and may be launched."""
     condition = condition or m.condition
     cfg = controller_config(m)
     sim = scenarios.simulator_for(m)
@@ -163,16 +186,17 @@ def fly(
     if condition == ORACLE and m.backend != "sim":
         raise ValueError("condition oracle needs backend: sim (it reads the simulated ring)")
     world = SimWorld(m, rng, disturbed=condition != "undisturbed") if m.backend == "sim" else None
-    mocap = None
     log.hardware_reader = False
     port = world.relay.path if world is not None else m.hardware.relay.port
-    link = RelayLink(_relay_config(m, port))
+    opened = link is not None
+    link = link or RelayLink(_relay_config(m, port))
     proc = None
     try:
         if world is not None:
             world.relay.announce()
-        link.open()
-        if world is None:
+        if not opened:
+            link.open()
+        if world is None and mocap is None:
             mocap = MocapClient(_mocap_config(m))
             mocap.connect()
         if not fast:
@@ -181,12 +205,17 @@ def fly(
             _warm_up(sim, world)
         _Flight(
             m, cfg, sim, planner, plan, log, world, mocap, link, proc, fast, condition, record_wake
-        ).run()
+        ).run(on_armed)
     except (HardwareError, PlannerError) as err:
         log.aborted = str(err)
         log.fatal = True
+    except KeyboardInterrupt:
+        log.aborted, log.fatal, log.interrupted = "interrupted (Ctrl-C)", True, "SIGINT"
+    except FlightInterrupted as sig:
+        log.aborted, log.fatal = f"terminated ({sig.signal_name})", True
+        log.interrupted = sig.signal_name
     finally:
-        link.close()  # neutral first
+        log.neutral_sent = link.close()  # neutral first
         if proc is not None:
             proc.close()
         if world is not None:
@@ -195,6 +224,21 @@ def fly(
         if mocap is not None and not mocap.close():
             log.hardware_reader = True  # a backend thread is stuck in C++: leave by os._exit
     return log
+
+
+def connect_hardware(m: Mission) -> tuple[RelayLink, MocapClient]:
+    """Open the relay and the mocap stream before planning (so a missing port or a silent
+    server costs seconds, not a plan); HardwareError with the one-line reason otherwise."""
+    link = RelayLink(_relay_config(m, m.hardware.relay.port))
+    link.open()
+    mocap = MocapClient(_mocap_config(m))
+    try:
+        mocap.connect()
+    except BaseException:
+        link.close()
+        mocap.close()
+        raise
+    return link, mocap
 
 
 def _mocap_config(m: Mission) -> MocapConfig:
@@ -253,19 +297,35 @@ class _Flight:
         self.pending: list = []  # fast mode: (time it takes effect, request id, reply)
         self.req_id = 0
         self.oracle_done = False
+        self.t_prev: float | None = None  # the previous frame's time (elevator integration)
 
-    def run(self) -> None:
+    def run(self, on_armed=None) -> None:
         t0_wall, last_wall = time.perf_counter(), None
-        t0 = _wait_for_launch(self.mocap, self.est, self.cfg) if self.world is None else 0.0
+        if self.world is None:
+            t0 = _wait_for_launch(self.mocap, self.est, self.cfg, on_armed)
+        else:
+            t0 = 0.0
+            if on_armed is not None:
+                on_armed("launch: the simulated glider leaves the launcher")
         k = 0
         while (frame := self.pose(k, t0, t0_wall)) is not None:
             t, x, z, th = frame
+            if not all(math.isfinite(v) for v in (x, z, th)):
+                # its own reason, not "left the safety box at x = nan m"; the glider goes
+                # neutral as on every abort, and the estimate never sees the bad pose
+                self.log.aborted = f"mocap pose not finite at t = {t:.3f} s: " + _pose(x, z, th)
+                self.log.fatal = True
+                break
             self.log.mocap.append(frame)
             if k == 0 and self.world is not None:  # the launcher's nominal exit velocity
                 self.est.seed(t, (x, z, th), self.x0[4:])
             else:
                 self.est.update(t, x, z, th)
             x_hat = self.est.state()
+            if not np.isfinite(x_hat).all():
+                self.log.aborted = f"state estimate not finite at t = {t:.3f} s"
+                self.log.fatal = True
+                break
             box = self.cfg.safety_box
             if not (box[0] <= x <= box[1] and box[2] <= z <= box[3]):
                 self.log.aborted = f"left the safety box at x = {x:.2f} m, z = {z:.2f} m"
@@ -273,7 +333,8 @@ class _Flight:
             self.observe(t, x_hat)
             self.sense_ring(t)
             self.replan(t, x_hat)
-            self.command(t, x_hat)
+            if not self.command(t, x_hat):
+                break
             k += 1
             if not self.fast:  # pace the loop; periods are start-to-start
                 wait = t0_wall + k * self.frame_dt - time.perf_counter()
@@ -357,13 +418,20 @@ class _Flight:
             for rid, reply in self.proc.poll():
                 nmpc.accept(reply, t, rid)
 
-    def command(self, t: float, x_hat: np.ndarray) -> None:
-        """Integrate u = φ̇ into the elevator angle sent to the relay; record the frame."""
+    def command(self, t: float, x_hat: np.ndarray) -> bool:
+        """Integrate u = φ̇ into the elevator angle sent to the relay; record the frame.
+        The integration runs over the measured interval since the previous frame (mocap at
+        240 Hz with `rate_hz: 120` must not slew the elevator twice as fast as the servo can),
+        capped at the stale-mocap limit. False (and the flight aborts) if u is not finite."""
         g, log = self.m.glider, self.log
         u = self.nmpc.command(t, x_hat)
-        self.phi_cmd = float(
-            np.clip(self.phi_cmd + u * self.frame_dt, g.elevator_min, g.elevator_max)
-        )
+        if not math.isfinite(u):
+            log.aborted, log.fatal = f"elevator command not finite at t = {t:.3f} s", True
+            return False
+        dt = self.frame_dt if self.t_prev is None else t - self.t_prev
+        dt = min(max(dt, 0.0), max(self.frame_dt, self.cfg.stale_mocap_s))
+        self.t_prev = t
+        self.phi_cmd = float(np.clip(self.phi_cmd + u * dt, g.elevator_min, g.elevator_max))
         self.link.send_elevator(self.phi_cmd)
         self.est.command(t, self.phi_cmd)
         if self.world is not None:
@@ -375,6 +443,7 @@ class _Flight:
         log.u.append(u)
         if self.world is not None:
             log.truth.append(self.world.truth_at(t).copy())
+        return True
 
     def finish(self) -> None:
         """SITL: the truth at the end of the horizon closes the record."""
@@ -395,11 +464,27 @@ def _reference(nmpc: NMPC, t: float) -> np.ndarray:
     return law.x_ref[min(max(row, 0), len(law.x_ref) - 1)].copy()
 
 
-def _wait_for_launch(mocap: MocapClient, est: StateEstimator, cfg: ControllerConfig) -> float:
-    """Arm: track the glider on the launcher until ẋ exceeds the launch speed."""
+def _pose(x: float, z: float, th: float) -> str:
+    return f"x = {x:.3g} m, z = {z:.3g} m, θ = {th:.3g} rad"
+
+
+def _wait_for_launch(
+    mocap: MocapClient, est: StateEstimator, cfg: ControllerConfig, on_armed=None
+) -> float:
+    """Arm: track the glider on the launcher until ẋ exceeds the launch speed. A pose that is
+    not finite is a HardwareError here (a NaN ẋ would never exceed it: armed forever)."""
     first = None
     while True:
         pose = mocap.next_pose(timeout=max(cfg.stale_mocap_s, 1.0))
+        if not all(math.isfinite(v) for v in (pose.x, pose.z, pose.theta)):
+            raise HardwareError(
+                f"mocap pose not finite on the launcher: {_pose(pose.x, pose.z, pose.theta)}"
+            )
+        if first is None and on_armed is not None:
+            on_armed(
+                f"armed: tracking the glider at {_pose(pose.x, pose.z, pose.theta)}; "
+                f"launch it now (flight starts when ẋ > {cfg.launch_speed:g} m/s)"
+            )
         if first is None:
             first = pose
             est.seed(pose.t, (pose.x, pose.z, pose.theta), np.zeros(3))

@@ -137,19 +137,25 @@ class RelayLink:
                 self.malformed += 1
         return out
 
-    def close(self) -> None:
-        """Neutral first (best effort: a lost port cannot take it), then close."""
+    def close(self) -> bool:
+        """Neutral first (best effort: a lost port cannot take it), then close. True when
+        the neutral frame was written (a frame cut by an interrupt before it is harmless: the
+        relay rescans and finds the neutral frame after it)."""
         if self.port is None:
-            return
+            return False
+        sent = False
         try:
             self.send_pulses([self.config.neutral_us] * self.config.channels)
             self.port.flush()
+            sent = True
         except (HardwareError, serial.SerialException, OSError):
             pass
         try:
             self.port.close()
         except (serial.SerialException, OSError):
             pass
+        self.port = None
+        return sent
 
     def _read(self, n: int) -> bytes:
         try:
