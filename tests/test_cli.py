@@ -97,3 +97,55 @@ def test_negative_dt_option_exits_2(tmp_path):
     res = runner.invoke(app, ["simulate", "--dt", "-0.01", "--out", str(tmp_path / "x.rrd")])
     assert res.exit_code == 2
     assert "simulation.dt" in res.stderr and "Traceback" not in res.stderr
+
+
+def _one_line_error(res, code=2):
+    assert res.exit_code == code, res.stdout + res.stderr
+    assert "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    return res.stderr.strip()
+
+
+def test_log_path_that_is_a_folder_is_one_line(tmp_path):
+    res = runner.invoke(app, ["simulate", "--steps", "3", "--out", str(tmp_path)])
+    assert "--out" in _one_line_error(res) and "is a folder" in res.stderr
+    res = runner.invoke(app, ["plan", "--log", str(tmp_path)])
+    assert "--log" in _one_line_error(res) and "is a folder" in res.stderr
+
+
+def test_truncated_plan_file_is_one_line(tmp_path):
+    from vpm_taichi.perching import Plan
+
+    plan = Plan(0.01, np.zeros((4, 7)), np.zeros(3), np.zeros((3, 7)), np.zeros(3), [1.0], {}, {})
+    good = tmp_path / "p.npz"
+    plan.save(good)
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    res = runner.invoke(app, ["simulate", "--plan", str(cut), "--out", str(tmp_path / "x.rrd")])
+    assert "not a readable plan file" in _one_line_error(res)
+    assert not (tmp_path / "x.rrd").exists()
+
+
+def test_the_error_names_the_option_at_fault():
+    res = runner.invoke(app, ["simulate", "--steps", "0", "--dt", "0.01"])
+    assert _one_line_error(res).startswith("error: option --steps 0: simulation.steps:")
+
+
+def test_negative_seed_is_refused_before_planning():
+    res = runner.invoke(app, ["fly", "--seed", "-1", "--fast"])
+    assert res.exit_code == 2 and "--seed" in res.stderr and "planning" not in res.stderr
+
+
+def test_units_in_help_survive_rich_formatting():
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "TYPER_USE_RICH"}
+    out = subprocess.run(
+        [sys.executable, "-m", "cli", "simulate", "--help"],
+        capture_output=True,
+        text=True,
+        env={**env, "COLUMNS": "160"},
+        cwd=str(__import__("pathlib").Path(__file__).resolve().parent.parent),
+    ).stdout
+    assert "Time step [s]" in out and "speed [m/s]" in out
