@@ -302,7 +302,8 @@ def _one_line(err: ValidationError) -> str:
         msg = "must be " + " and ".join(bounds)
     if e["type"] == "finite_number":
         msg = "must be a finite number"
-    return f"{where}: {msg}, got {_short(e.get('input'))}"
+    sep = "; input" if ", got " in msg else ", got"  # pydantic's own text may say "got"
+    return f"{where}: {msg}{sep} {_short(e.get('input'))}"
 
 
 def _key(err: ValidationError) -> str | None:
