@@ -205,7 +205,7 @@ def test_fuzz_in_range_values_are_consistent_or_refused_with_the_reason(sample):
 def test_boundary_values_of_the_issue_are_refused_with_the_reason():
     for key, value, why in [
         (("glider", "chord"), 2.0, "glider.chord 2 m is longer than the span"),
-        (("simulation", "dt"), 0.1, "simulation.dt 0.1 s is longer than half"),
+        (("simulation", "dt"), 0.1, "simulation.dt 0.1 s is longer than 0.0536 s, half"),
         (("glider", "mass"), 1e-6, "glider.mass 1e-06 kg is less than twice"),
         (("glider", "inertia"), 1e-6, "glider.inertia 1e-06 kg m² is less than twice"),
         (("sitl", "truth_dt"), 1e-6, "sitl.truth_dt 1e-06 s makes 7.7e+05 truth steps"),

@@ -492,8 +492,8 @@ def physical_problems(m: Mission) -> list[str]:
         tau = g.mass / (rho * area * speed)
         if dt > tau / 2:
             out.append(
-                f"simulation.dt {dt:g} s is longer than half the lift's damping time "
-                f"m/(ρ S_w U) = {tau:.3g} s at the launch speed {speed:.3g} m/s"
+                f"simulation.dt {dt:g} s is longer than {tau / 2:.3g} s, half the lift's "
+                f"damping time m/(ρ S_w U) at the launch speed {speed:.3g} m/s"
             )
         omega = math.sqrt(rho * g.elevator_area * speed**2 * g.tail_arm / g.inertia)
         if dt * omega > 1:
