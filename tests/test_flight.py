@@ -275,3 +275,33 @@ def test_nan_mocap_pose_is_its_own_abort_reason(tmp_path):
     assert frames and frames[-1].channels() == [1500] * 8  # neutral on the way out
     os.close(master)
     os.close(slave)
+
+
+def test_elevator_integrates_over_the_measured_frame_interval():
+    """Mocap at 240 Hz with `rate_hz: 120`: each frame's command moves the elevator by the
+    servo rate times the measured interval, not times 1/rate_hz (twice the servo's rate)."""
+    from vpm_taichi.hardware import RelayLink
+    from vpm_taichi.sitl import SimWorld
+
+    m = _mission("perch.yaml")
+    sim = scenarios.simulator_for(m)
+    plan = flight.offline_plan(m, perching.PerchPlanner(sim, perching.settings_from(m)))
+    world = SimWorld(m, np.random.default_rng(0), disturbed=False)
+    world.relay.announce()
+    link = RelayLink(flight._relay_config(m, world.relay.path))
+    link.open()
+    log = flight.FlightLog("undisturbed", 0, "sim", True, sim.dt, np.zeros(7))
+    planner = perching.PerchPlanner(sim, perching.replan_settings_from(m))
+    loop = flight._Flight(
+        m, flight.controller_config(m), sim, planner, plan, log, world, None, link, None,
+        True, "undisturbed", False,
+    )  # fmt: skip
+    x_hat = plan.x_nominal[0] + np.array([0, 0, 1.0, 0, 0, 0, 5.0])  # far off: u saturates
+    for k in range(8):
+        loop.command(k / 240, x_hat)
+    steps = np.abs(np.diff(log.phi_cmd))
+    rate = m.glider.elevator_rate_max
+    assert (steps <= rate / 240 * (1 + 1e-9)).all()  # never faster than the servo
+    assert steps[:4] == pytest.approx(np.full(4, rate / 240), rel=1e-9)  # saturated: at it
+    link.close()
+    world.close()
