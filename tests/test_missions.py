@@ -65,3 +65,17 @@ def test_malformed_yaml_names_the_line(tmp_path):
 def test_missing_file(tmp_path):
     with pytest.raises(MissionError, match="cannot read"):
         load_mission(tmp_path / "nope.yaml")
+
+
+@pytest.mark.parametrize(
+    "data, expected",
+    [
+        ({"hardware": {"relay": {"channels": 1}}}, "elevator_channel 2 is beyond channels 1"),
+        ({"hardware": {"relay": {"min_us": 1600}}}, "neutral_us 1500 must lie in [min_us"),
+        ({"controller": {"safety_box": [6, -1, -2, 2]}}, "safety_box [x_min, x_max"),
+    ],
+)
+def test_inconsistent_sections_are_refused_naming_the_values(data, expected):
+    with pytest.raises(MissionError) as err:
+        parse_mission(data, "mission x.yaml")
+    assert expected in str(err.value) and "\n" not in str(err.value)

@@ -198,6 +198,13 @@ class ControllerSection(_Strict):
     trigger_threshold_pa: Annotated[float, Field(gt=0)] = 15.0
     trigger_baseline_tau_s: Annotated[float, Field(gt=0)] = 1.0
 
+    @model_validator(mode="after")
+    def _box(self) -> ControllerSection:
+        x0, x1, z0, z1 = self.safety_box
+        if not (x0 < x1 and z0 < z1):
+            raise ValueError(f"safety_box [x_min, x_max, z_min, z_max] is empty: {self.safety_box}")
+        return self
+
 
 class MocapSection(_Strict):
     system: Literal["vicon", "optitrack", "qualisys", "vrpn", "mock"] = "vicon"
@@ -220,6 +227,19 @@ class RelaySection(_Strict):
     min_us: Annotated[int, Field(ge=500, le=2500)] = 1000
     max_us: Annotated[int, Field(ge=500, le=2500)] = 2000
     ready_timeout_s: Annotated[float, Field(gt=0, le=30)] = 3.0
+
+    @model_validator(mode="after")
+    def _consistent(self) -> RelaySection:
+        if self.elevator_channel > self.channels:
+            raise ValueError(
+                f"elevator_channel {self.elevator_channel} is beyond channels {self.channels}"
+            )
+        if not self.min_us <= self.neutral_us <= self.max_us:
+            raise ValueError(
+                f"neutral_us {self.neutral_us} must lie in [min_us, max_us] = "
+                f"[{self.min_us}, {self.max_us}]"
+            )
+        return self
 
 
 class HardwareSection(_Strict):
@@ -302,6 +322,8 @@ def _one_line(err: ValidationError) -> str:
         msg = "must be " + " and ".join(bounds)
     if e["type"] == "finite_number":
         msg = "must be a finite number"
+    if e["type"] == "value_error" and isinstance(e.get("input"), dict):
+        return f"{where}: {msg}"  # a section's own check: its message names the values
     sep = "; input" if ", got " in msg else ", got"  # pydantic's own text may say "got"
     return f"{where}: {msg}{sep} {_short(e.get('input'))}"
 
