@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 import sys
 import time
 from datetime import datetime
@@ -20,6 +21,7 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # help texts carry units such as [s] and [m/s], not markup
 )
 
 LOG_DIR = Path("logs")
@@ -51,19 +53,63 @@ def fail(message: str, code: int = 2) -> None:
 
 
 def _load(mission_path: str, overrides: dict[str, Any]):
+    """The mission with command-line overrides; an error names the option it came from
+    (`--steps 0` is about --steps, whatever else was given)."""
     from vpm_taichi.missions import MissionError, load_mission, parse_mission
 
     try:
         mission = load_mission(mission_path)
-        if overrides:
-            data = mission.model_dump()
-            for dotted, value in overrides.items():
-                section, key = dotted.split(".")
-                data[section][key] = value
-            mission = parse_mission(data, f"option --{key.replace('_', '-')}")
     except MissionError as err:
         fail(str(err))
-    return mission
+    if not overrides:
+        return mission
+    data = mission.model_dump()
+    for dotted, value in overrides.items():
+        section, key = dotted.split(".")
+        data[section][key] = value
+    try:
+        return parse_mission(data, f"mission {mission_path}")
+    except MissionError as err:
+        named = [d for d in overrides if err.key == d or str(err).find(f" {d} ") >= 0]
+        if named:
+            option = "--" + named[0].split(".")[1].replace("_", "-")
+            fail(f"option {option} {overrides[named[0]]}: {str(err).split(': ', 1)[1]}")
+        fail(f"{err} (with {', '.join(f'{k} = {v}' for k, v in overrides.items())})")
+
+
+def _exit_code(err: BaseException) -> int:
+    """130 for Ctrl-C (the shell's convention for SIGINT), 1 for any other interruption."""
+    return 130 if isinstance(err, KeyboardInterrupt) else 1
+
+
+def _rerun_command(path: Path) -> str:
+    """The command that opens `path`: the viewer beside this Python when it is there (a venv
+    that was not activated), else plain `rerun`."""
+    exe = Path(sys.executable).parent / "rerun"
+    return f"{exe if exe.exists() else 'rerun'} {path}"
+
+
+def _writable_file(option: str, path: Path) -> None:
+    """A log path that is a folder or cannot be created is a one-line error before any work."""
+    if path.is_dir():
+        fail(f"{option} {path}: is a folder; give a file name (e.g. {path / 'run.rrd'})")
+
+
+def _load_plan(path: Path):
+    """A `vpm plan` file, or a one-line error (truncated, not a plan, not finite)."""
+    import zipfile
+
+    from vpm_taichi.perching import Plan
+
+    try:
+        plan = Plan.load(path)
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as err:
+        fail(f"--plan {path}: not a readable plan file ({str(err)[:80] or type(err).__name__})")
+    if not all(np.isfinite(a).all() for a in (plan.x_nominal, plan.u_nominal, plan.gains)):
+        fail(f"--plan {path}: its nominal or gains are not finite")
+    if not (isinstance(plan.dt, (int, float)) and 0 < plan.dt <= 0.1):
+        fail(f"--plan {path}: time step {plan.dt!r} is not a plan's")
+    return plan
 
 
 def write_json(path: Path, payload: object) -> None:
@@ -126,13 +172,10 @@ def simulate(
         if v is not None
     }
     flown = None
+    if out is not None:
+        _writable_file("--out", out)
     if plan_file is not None:
-        from vpm_taichi.perching import Plan
-
-        try:
-            flown = Plan.load(plan_file)
-        except (OSError, KeyError, ValueError) as err:
-            fail(f"--plan {plan_file}: not a readable plan file ({err})")
+        flown = _load_plan(plan_file)
         if motion is not Motion.glider:
             fail("--plan flies the glider: it cannot be combined with a prescribed --motion")
         if dt is not None and abs(dt - flown.dt) > 1e-12:
@@ -233,7 +276,7 @@ def simulate(
         f"{motion.value}: {n} steps of {sim_cfg.dt:g} s in {wall:.2f} s; final x_g = "
         + np.array2string(final, precision=3, separator=", ")
     )
-    typer.echo(f"log: {log_path}\nopen it with: rerun {log_path}")
+    typer.echo(f"log: {log_path}\nopen it with: {_rerun_command(log_path)}")
     if json_path is not None:
         write_json(json_path, summary)
 
@@ -359,6 +402,9 @@ def plan(
 ) -> None:
     """Plan the perch (MPPI over VPM rollouts) and its least-squares TVLQR policy."""
     m = _load(mission, {})
+    for option, path in (("--out", out), ("--log", log), ("--figure", figure)):
+        if path is not None:
+            _writable_file(option, path)
     from vpm_taichi import runtime
 
     runtime.init(arch.value, "f32", threads)
@@ -447,7 +493,7 @@ def plan(
         summary["sweep"] = sw.summary()
         summary["figure"] = str(fig)
     recording.close_recording(rec)
-    typer.echo(f"plan: {out}\nlog: {log}\nopen it with: rerun {log}")
+    typer.echo(f"plan: {out}\nlog: {log}\nopen it with: {_rerun_command(log)}")
     if json_path is not None:
         write_json(json_path, summary)
 
@@ -472,7 +518,9 @@ def fly(
         ),
     ] = ConditionChoice.mission,
     trials: Annotated[int, typer.Option(min=1, max=1000, help="Flights per condition.")] = 1,
-    seed: Annotated[int, typer.Option(help="First seed (SITL launch, noise, operator).")] = 0,
+    seed: Annotated[
+        int, typer.Option(min=0, max=2**32 - 1, help="First seed (SITL launch, noise, operator).")
+    ] = 0,
     fast: Annotated[
         bool, typer.Option("--fast/--realtime", help="Lock-step SITL instead of real time.")
     ] = False,
@@ -518,30 +566,65 @@ def fly(
         fail(f"condition {conds[-1]}: mission {mission} has no disturbance section")
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     out_dir = out or LOG_DIR / f"fly-{stamp}"
+    if out_dir.exists() and not out_dir.is_dir():
+        fail(f"--out {out_dir}: is a file; give a folder")
     sim = scenarios.simulator_for(m)
     from vpm_taichi import perching
+    from vpm_taichi.controller import plan_is_finite
+    from vpm_taichi.hardware import HardwareError
 
-    if plan_file is not None:
-        try:
-            plan0 = perching.Plan.load(plan_file)
-        except (OSError, KeyError, ValueError) as err:
-            fail(f"--plan {plan_file}: not a readable plan file ({err})")
-    else:
-        typer.echo("planning the perch before launch ...", err=True)
-        plan0 = flight.offline_plan(m, perching.PerchPlanner(sim, perching.settings_from(m)))
+    # SIGTERM ends a flight as Ctrl-C does (neutral, log, summary), with exit 1.
+    def _terminate(signum, frame):
+        raise flight.FlightInterrupted("SIGTERM")
+
+    previous = signal.signal(signal.SIGTERM, _terminate)
+    hw: dict = {}
+    try:
+        if m.backend == "hardware":  # before planning: a missing port costs seconds
+            typer.echo("checking the relay and the motion capture ...", err=True)
+            try:
+                hw["link"], hw["mocap"] = flight.connect_hardware(m)
+            except HardwareError as err:
+                fail(f"cannot start the flight: {err}", 1)
+        if plan_file is not None:
+            plan0 = _load_plan(plan_file)
+        else:
+            typer.echo("planning the perch before launch ...", err=True)
+            plan0 = flight.offline_plan(m, perching.PerchPlanner(sim, perching.settings_from(m)))
+            if not plan_is_finite(plan0):
+                fail(
+                    f"mission {mission}: the pre-launch plan is not finite (its rollouts "
+                    "diverge): check the glider and simulation sections"
+                )
+    except (KeyboardInterrupt, flight.FlightInterrupted) as err:
+        for part in hw.values():
+            part.close()
+        signal.signal(signal.SIGTERM, previous)
+        name = getattr(err, "signal_name", "Ctrl-C")
+        fail(f"interrupted ({name}) before launch: nothing was flown", _exit_code(err))
     results: dict[str, list] = {c: [] for c in conds}
     failure = None
     for c in conds:
         for i in range(trials):
-            log = flight.fly(m, condition=c, seed=seed + i, fast=fast, plan=plan0, threads=threads)
+            log = flight.fly(
+                m,
+                condition=c,
+                seed=seed + i,
+                fast=fast,
+                plan=plan0,
+                threads=threads,
+                link=hw.get("link"),
+                mocap=hw.get("mocap"),
+                on_armed=lambda msg: typer.echo(msg, err=True),
+            )
             results[c].append(log)
             path = out_dir / f"{c}-{i:02d}.rrd"
             try:
                 rec = recording.open_recording(path, blueprint=recording.flight_blueprint())
                 recording.log_flight(rec, log, sim.glider, sim.layout)
                 recording.close_recording(rec)
-            except OSError as err:
-                fail(f"--out {out_dir}: cannot write ({err.strerror or err})", 1)
+            except (OSError, RuntimeError) as err:
+                fail(f"--out {out_dir}: cannot write ({getattr(err, 'strerror', None) or err})", 1)
             rs, ls = log.replan_stats(), log.loop_stats()
             extra = f", loop {ls['rate_hz']:.0f} Hz ± {ls['jitter_ms_std']:.1f} ms" if ls else ""
             trig = f"{log.trigger_t:.3f} s" if log.trigger_t is not None else "-"
@@ -557,15 +640,14 @@ def fly(
                 typer.echo(f"{'':>13} trial {i:2d} aborted: {log.aborted}")
         if failure:
             break
+    signal.signal(signal.SIGTERM, previous)
     summary = {"mission": mission, "fast": fast, "trials": trials, "conditions": {}}
     typer.echo("condition       median   mean    std [cm]   late replans")
     for c, logs in results.items():
         e = 100 * np.array([f.final_error for f in logs])
-        late = [f.replan_stats()["late_share"] for f in logs]
-        typer.echo(
-            f"{c:>13}  {np.median(e):6.1f} {e.mean():6.1f} {e.std():6.1f}     "
-            f"{100 * np.mean(late):.0f}%"
-        )
+        late = [s for f in logs if (s := f.replan_stats()["late_share"]) is not None]
+        shown = f"{100 * np.mean(late):.0f}%" if late else "- (none answered)"
+        typer.echo(f"{c:>13}  {np.median(e):6.1f} {e.mean():6.1f} {e.std():6.1f}     {shown}")
         summary["conditions"][c] = {
             "final_error_m": [f.final_error for f in logs],
             "median_m": float(np.median(e) / 100),
@@ -583,19 +665,22 @@ def fly(
         summary["figures"] = [str(p) for p in figs]
         typer.echo("figures: " + ", ".join(str(p) for p in figs))
     first = out_dir / f"{conds[0]}-00.rrd"
-    typer.echo(f"logs: {out_dir}\nopen the first flight with: rerun {first}")
+    typer.echo(f"logs: {out_dir}\nopen the first flight with: {_rerun_command(first)}")
     if json_path is not None:
         write_json(json_path, summary)
     if failure:
         typer.echo(f"error: flight aborted: {failure.aborted}", err=True)
+        code = 130 if failure.interrupted == "SIGINT" else 1
         if failure.hardware_reader:
             sys.stdout.flush()
             sys.stderr.flush()
-            os._exit(1)  # the mocap SDK's thread would abort the interpreter at exit
-        raise typer.Exit(1)
+            os._exit(code)  # the mocap SDK's thread would abort the interpreter at exit
+        raise typer.Exit(code)
 
 
-validate_app = typer.Typer(help="Check the model: classical aerodynamics, flight logs.")
+validate_app = typer.Typer(
+    help="Check the model: classical aerodynamics, flight logs.", rich_markup_mode=None
+)
 app.add_typer(validate_app, name="validate")
 
 
@@ -631,7 +716,9 @@ def validate_theory(
         fail(f"--out {out_dir}: cannot write ({err.strerror or err})", 1)
     recording.log_theory(rec, rep)
     recording.close_recording(rec)
-    typer.echo(f"figures: {', '.join(map(str, figs))}\nlog: rerun {out_dir / 'theory.rrd'}")
+    typer.echo(
+        f"figures: {', '.join(map(str, figs))}\nlog: {_rerun_command(out_dir / 'theory.rrd')}"
+    )
     if json_path is not None:
         write_json(json_path, [asdict(r) for r in rep.rows])
     failed = [r for r in rep.rows if r.gate and not r.ok]
@@ -694,6 +781,8 @@ def validate_flight(
         np.concatenate([c.vpm for c in comps]),
         np.concatenate([c.flat_plate for c in comps]),
     ).stats()
+    if not all(math.isfinite(v) for st in pooled.values() for v in (st["mean"], st["std"])):
+        fail("the replay's statistics are not finite: the flight data are not a glider's")
     typer.echo(f"{'model':12} {'mean':>8} {'std':>8}   paper mean   paper std   [m/s²], n samples")
     for name, st in pooled.items():
         typer.echo(
@@ -709,7 +798,7 @@ def validate_flight(
         fail(f"--out {out_dir}: cannot write ({err.strerror or err})", 1)
     recording.log_flight_check(rec, comps)
     recording.close_recording(rec)
-    typer.echo(f"figure: {fig}\nlog: rerun {out_dir / 'flight.rrd'}")
+    typer.echo(f"figure: {fig}\nlog: {_rerun_command(out_dir / 'flight.rrd')}")
     if json_path is not None:
         per = {c.source: c.stats() for c in comps}
         write_json(json_path, {"pooled": pooled, "per_flight": per, "paper": fc.PAPER})

@@ -17,7 +17,14 @@ from dataclasses import dataclass
 import numpy as np
 import serial
 
-from .protocol import PRESSURE, READY_PREFIX, Frame, FrameDecoder, encode_channels
+from .protocol import (
+    PRESSURE,
+    READY_PREFIX,
+    Frame,
+    FrameDecoder,
+    ProtocolError,
+    encode_channels,
+)
 
 
 class HardwareError(RuntimeError):
@@ -64,6 +71,7 @@ class RelayLink:
         self.decoder = FrameDecoder()
         self.seq = 0
         self.sent = 0
+        self.malformed = 0  # CRC-valid frames whose payload does not fit their type
         self._pending: list[Frame] = []
 
     def open(self) -> None:
@@ -117,21 +125,37 @@ class RelayLink:
             time.sleep(0.0002)
 
     def pressures(self, wait_for: int = 0) -> list[float]:
-        return [f.pressure() for f in self.poll(wait_for) if f.kind == PRESSURE]
+        """Pressure readings [Pa] received since the last poll. A PRESSURE frame of the wrong
+        length is dropped and counted in `malformed` (a flight never stops for one)."""
+        out = []
+        for f in self.poll(wait_for):
+            if f.kind != PRESSURE:
+                continue
+            try:
+                out.append(f.pressure())
+            except ProtocolError:
+                self.malformed += 1
+        return out
 
-    def close(self) -> None:
-        """Neutral first (best effort: a lost port cannot take it), then close."""
+    def close(self) -> bool:
+        """Neutral first (best effort: a lost port cannot take it), then close. True when
+        the neutral frame was written (a frame cut by an interrupt before it is harmless: the
+        relay rescans and finds the neutral frame after it)."""
         if self.port is None:
-            return
+            return False
+        sent = False
         try:
             self.send_pulses([self.config.neutral_us] * self.config.channels)
             self.port.flush()
+            sent = True
         except (HardwareError, serial.SerialException, OSError):
             pass
         try:
             self.port.close()
         except (serial.SerialException, OSError):
             pass
+        self.port = None
+        return sent
 
     def _read(self, n: int) -> bytes:
         try:
