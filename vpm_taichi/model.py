@@ -132,6 +132,20 @@ def influence_matrix(layout: PlateLayout, shed_lev: bool) -> np.ndarray:
     return np.array(rows)
 
 
+def shed_washes(layout: PlateLayout) -> np.ndarray:
+    """(2, N_c): normal velocity at each collocation point of a unit LEV and TEV at the fixed
+    offsets (the shed columns of 𝒦₀, without the Kelvin row); body-frame constants."""
+    at = lambda s: np.array([-s, 0.0])  # noqa: E731
+    normal = np.array([0.0, 1.0])
+    rc = layout.core_radius
+    return np.array(
+        [
+            [_induced_np(at(p), at(src), rc) @ normal for p in layout.collocation]
+            for src in (layout.lev, layout.tev)
+        ]
+    )
+
+
 def inverse_influence(layout: PlateLayout) -> np.ndarray:
     """Stacked, padded inverses (3, N_b+2, N_b+2) for [ATTACHED, SEPARATED, SUCTION]
     (float64)."""

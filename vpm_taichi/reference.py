@@ -44,12 +44,16 @@ def free_velocity(points: np.ndarray, vort: np.ndarray) -> np.ndarray:
     return (f[..., None] * rot90(d)).sum(2) * INV_2PI
 
 
-def bound_velocity(points: np.ndarray, bound: np.ndarray, gamma: np.ndarray, core4: np.ndarray):
-    """Velocity (B, N, 2) at free vortices (B, N, 2) of cores core4 = r_c⁴ (B, N) from the
-    bound vortices at bound (B, N_b, 2), regularized by each target's core."""
+def bound_velocity(points, bound, gamma, core4, floor2, smoothed):
+    """Velocity (B, N, 2) at free vortices (B, N, 2) from the bound vortices at bound
+    (B, N_b, 2): where `smoothed` (N,) (the disturbance slots) regularized by each target's
+    core core4 = r_c⁴ (B, N), elsewhere the singular kernel with r² floored at floor2."""
     d = points[:, :, None, :] - bound[:, None, :, :]
     r2 = (d * d).sum(-1)
-    f = gamma[:, None, :] / np.sqrt(core4[:, :, None] + r2 * r2)
+    denom = np.where(
+        smoothed[None, :, None], np.sqrt(core4[:, :, None] + r2 * r2), np.maximum(r2, floor2)
+    )
+    f = gamma[:, None, :] / denom
     return (f[..., None] * rot90(d)).sum(2) * INV_2PI
 
 
@@ -311,7 +315,9 @@ def rollout(
             # Velocities of the free vortices (plus a pair's drift), the cut and fade of the
             # disturbance pairs, then convection.
             pts = np.moveaxis(vort[:, :2], 1, 2)
-            vel = free_velocity(pts, vort) + bound_velocity(pts, rb, g_new, vort[:, 3])
+            vel = free_velocity(pts, vort) + bound_velocity(
+                pts, rb, g_new, vort[:, 3], lay.core_radius**2, slot < w0
+            )
             drift = np.repeat(pairs[:, :, PAIR_DRIFT_X : PAIR_DRIFT_X + 2], 2, axis=1)
             imposed = np.repeat(pairs[:, :, PAIR_IMPOSED], 2, axis=1)[..., None] != 0
             vel[:, :w0] = np.where(imposed, drift, vel[:, :w0] + drift)

@@ -22,6 +22,7 @@ from .model import (
     lesp_critical,
     pair_positions,
     ring_pair,
+    shed_washes,
 )
 from .rollout_kernels import LANES, rollout_kernel_for
 from .runtime import runtime_dtype, runtime_fp, runtime_is_cpu
@@ -249,6 +250,7 @@ class Simulator:
         self.dtype = runtime_dtype()
         self.layout = PlateLayout.build(vpm, glider.chord)
         self._kinv = inverse_influence(self.layout).astype(self.dtype)
+        self._base_wash = shed_washes(self.layout).astype(self.dtype)
         rc = self.layout.core_radius
         params_type, self._kernel = rollout_kernel_for(runtime_fp())
         self._task_pad = K.CPU_TASK_PAD if runtime_is_cpu() else 1
@@ -260,6 +262,7 @@ class Simulator:
             lev_s=self.layout.lev,
             tev_s=self.layout.tev,
             ref_s=self.layout.reference,
+            bound_floor2=rc**2,
             shed_core4=rc**4,
             shed_fraction=vpm.shed_fraction,
             shed_floor=vpm.shed_floor_chords * glider.chord,
@@ -346,6 +349,7 @@ class Simulator:
         self._kernel(
             self._params,
             self._kinv,
+            self._base_wash,
             state.glider,
             state.gamma_bound,
             state.vortices,
@@ -359,7 +363,7 @@ class Simulator:
             out,
             snap,
             snap_flags,
-            np.zeros((n, 6, m), ft),
+            np.zeros((n, 5, m), ft),
             np.zeros((n, 3, _round_up(self.vpm.bound_vortices, LANES)), ft),
             np.zeros((n, 2, slots), ft),
             kinematics is not None,

@@ -86,10 +86,27 @@ def free_velocity(b, x, z, vort: ti.template(), n):
 
 
 @ti.func
-def bound_velocity(b, x, z, bound: ti.template(), core4):
-    """Velocity at a free vortex (x, z) of core r_c (core4 = r_c⁴) from the bound vortices,
-    regularized by that core: Γ ẑ×d / (2π √(r_c⁴ + r⁴)). A blob sees the plate's field
-    smoothed over its own core, so a ring's 3 cm core is not flung by the singular kernel.
+def bound_velocity(b, x, z, bound: ti.template(), floor2):
+    """Velocity at (x, z) of the bound vortices, singular kernel Γ ẑ×d / (2π r²), r² ≥ r_c².
+
+    bound: (B, 3, N_b') rows x, z, Γ, zero-padded past N_b."""
+    ux = 0.0
+    uz = 0.0
+    for j in range(bound.shape[2]):
+        dx = x - bound[b, 0, j]
+        dz = z - bound[b, 1, j]
+        f = bound[b, 2, j] / ti.max(dx * dx + dz * dz, floor2)
+        ux -= f * dz
+        uz += f * dx
+    return ti.Vector([ux, uz]) * INV_2PI
+
+
+@ti.func
+def bound_velocity_smoothed(b, x, z, bound: ti.template(), core4):
+    """Velocity at a disturbance vortex (x, z) of core r_c (core4 = r_c⁴) from the bound
+    vortices, regularized by that core: Γ ẑ×d / (2π √(r_c⁴ + r⁴)). A ring's 3 cm blob sees
+    the plate's field smoothed over its core instead of being flung by the singular kernel
+    (the wake's 3 mm blobs keep the cheaper floored kernel: one divide, no root).
 
     bound: (B, 3, N_b') rows x, z, Γ, zero-padded past N_b."""
     ux = 0.0
@@ -117,6 +134,7 @@ def solve_surface(
     b,
     mode,
     kinv: ti.template(),
+    base_wash: ti.template(),
     s_sys: ti.template(),
     r_le,
     e_t,
@@ -131,12 +149,12 @@ def solve_surface(
     """Γ of the surface unknowns (s_sys row 1) for the right-hand side in row 0, in shedding
     `mode`. With the convective rule the constant inverse 𝒦₀⁻¹ (shed vortices at the fixed
     offsets) is corrected for the moved LEV/TEV columns by the Woodbury identity:
-    Γ = x₀ − Z S⁻¹ x₀[LEV, TEV], x₀ = 𝒦₀⁻¹b, Z = 𝒦₀⁻¹ΔC, S = I + Z[LEV, TEV] (2×2). Where
+    Γ = 𝒦₀⁻¹(b − ΔC S⁻¹ y), y = (𝒦₀⁻¹b)[LEV, TEV], S = I + (𝒦₀⁻¹ΔC)[LEV, TEV] (2×2). Where
     the moved columns make 𝒦 near-singular (|det S| = |det 𝒦 / det 𝒦₀| < min_det_ratio: e.g.
     far shed vortices that barely touch the plate, between which Kelvin's Γ is ill-defined),
     the step keeps the fixed offsets: returns 0, else 1.
 
-    Scratch rows of s_sys: 0 b, 1 Γ, 2–3 ΔC, 4–5 Z."""
+    Scratch rows of s_sys: 0 b, 1 Γ, 2–3 ΔC, 4 b'."""
     nb = p.n_bound
     moved = 0
     if ti.static(convective):
@@ -148,40 +166,47 @@ def solve_surface(
             dc_tev = 0.0
             if i > 0 or mode != SUCTION:
                 if mode != ATTACHED:
-                    dc_lev = unit_normal_wash(r, pos_lev, n, p.shed_core4)
-                    dc_lev -= unit_normal_wash(r, base_lev, n, p.shed_core4)
-                dc_tev = unit_normal_wash(r, pos_tev, n, p.shed_core4)
-                dc_tev -= unit_normal_wash(r, base_tev, n, p.shed_core4)
+                    dc_lev = unit_normal_wash(r, pos_lev, n, p.shed_core4) - base_wash[0, i]
+                dc_tev = unit_normal_wash(r, pos_tev, n, p.shed_core4) - base_wash[1, i]
             s_sys[b, 2, i] = dc_lev
             s_sys[b, 3, i] = dc_tev
         s_sys[b, 2, nb + 1] = 0.0
         s_sys[b, 3, nb + 1] = 0.0
-    for i in range(nb + 2):
-        acc = 0.0
-        z_lev = 0.0
-        z_tev = 0.0
-        for j in range(nb + 2):
-            acc += kinv[mode, i, j] * s_sys[b, 0, j]
-            if ti.static(convective):
-                z_lev += kinv[mode, i, j] * s_sys[b, 2, j]
-                z_tev += kinv[mode, i, j] * s_sys[b, 3, j]
-        s_sys[b, 1, i] = acc
-        s_sys[b, 4, i] = z_lev
-        s_sys[b, 5, i] = z_tev
     if ti.static(convective):
-        s00 = 1.0 + s_sys[b, 4, nb]
-        s01 = s_sys[b, 5, nb]
-        s10 = s_sys[b, 4, nb + 1]
-        s11 = 1.0 + s_sys[b, 5, nb + 1]
+        # Only the LEV and TEV rows of 𝒦₀⁻¹ enter S and y; the correction is then folded into
+        # the right-hand side, b' = b − ΔC S⁻¹ y, and a single mat-vec gives Γ = 𝒦₀⁻¹ b'.
+        y0 = 0.0
+        y1 = 0.0
+        s00 = 1.0
+        s01 = 0.0
+        s10 = 0.0
+        s11 = 1.0
+        for j in range(nb + 1):
+            k_lev = kinv[mode, nb, j]
+            k_tev = kinv[mode, nb + 1, j]
+            y0 += k_lev * s_sys[b, 0, j]
+            y1 += k_tev * s_sys[b, 0, j]
+            s00 += k_lev * s_sys[b, 2, j]
+            s01 += k_lev * s_sys[b, 3, j]
+            s10 += k_tev * s_sys[b, 2, j]
+            s11 += k_tev * s_sys[b, 3, j]
+        y0 += kinv[mode, nb, nb + 1] * s_sys[b, 0, nb + 1]
+        y1 += kinv[mode, nb + 1, nb + 1] * s_sys[b, 0, nb + 1]
         det = s00 * s11 - s01 * s10  # = det 𝒦 / det 𝒦₀ (the matrix determinant lemma)
+        w0 = 0.0
+        w1 = 0.0
         if ti.abs(det) >= p.min_det_ratio:
             moved = 1
-            y0 = s_sys[b, 1, nb]
-            y1 = s_sys[b, 1, nb + 1]
             w0 = (s11 * y0 - s01 * y1) / det
             w1 = (s00 * y1 - s10 * y0) / det
-            for i in range(nb + 2):
-                s_sys[b, 1, i] -= s_sys[b, 4, i] * w0 + s_sys[b, 5, i] * w1
+        for i in range(nb + 2):
+            s_sys[b, 4, i] = s_sys[b, 0, i] - s_sys[b, 2, i] * w0 - s_sys[b, 3, i] * w1
+    src = 4 if ti.static(convective) else 0
+    for i in range(nb + 2):
+        acc = 0.0
+        for j in range(nb + 2):
+            acc += kinv[mode, i, j] * s_sys[b, src, j]
+        s_sys[b, 1, i] = acc
     return moved
 
 
@@ -257,6 +282,7 @@ def _build(fp):
         lev_s=fp,  # LEV position along e_t from the LE (-δ)
         tev_s=fp,  # TEV position (c + δ)
         ref_s=fp,  # wing reference point
+        bound_floor2=fp,  # floor of r² in the singular kernel
         shed_core4=fp,  # r_c⁴ of the wake (and of the shed vortices)
         shed_fraction=fp,  # convective shedding: fraction of the flow's travel past the edge
         shed_floor=fp,  # convective shedding: least distance from the edge [m]
@@ -275,6 +301,7 @@ def _build(fp):
     def rollout_kernel(
         p: Params,
         kinv: ti.types.ndarray(),  # (3, M, M) inverse influence, [attached, separated, suction]
+        base_wash: ti.types.ndarray(),  # (2, N_c) n·u of unit LEV/TEV at the fixed offsets
         xg: ti.types.ndarray(),  # (B, 7) glider state, in/out
         gb: ti.types.ndarray(),  # (B, N_b) Γ_B, in/out
         vort: ti.types.ndarray(),  # (B, 4, P) free vortices: x, z [m], Γ [m²/s], r_c⁴ [m⁴]
@@ -288,7 +315,7 @@ def _build(fp):
         out: ti.types.ndarray(),  # (B, T, 9) per-step outputs, channels OUT_*, out
         snap: ti.types.ndarray(),  # (B, T, 3, P) free vortices after each step (record only)
         snap_flags: ti.types.ndarray(),  # (B, T, 1 + D) wake count, pair flags (record only)
-        s_sys: ti.types.ndarray(),  # (B, 6, M) scratch, rows: see `solve_surface`
+        s_sys: ti.types.ndarray(),  # (B, 5, M) scratch, rows: see `solve_surface`
         s_bound: ti.types.ndarray(),  # (B, 3, N_b') scratch: bound vortices x, z, Γ
         s_vel: ti.types.ndarray(),  # (B, 2, P) scratch: free vortex velocities
         prescribed: ti.template(),
@@ -381,43 +408,38 @@ def _build(fp):
                             if ti.abs(alpha) > p.alpha_crit:
                                 shed = 1
                                 mode = SEPARATED
-                        moved = solve_surface(
-                            b,
-                            mode,
-                            kinv,
-                            s_sys,
-                            r_le,
-                            e_t,
-                            n,
-                            pos_lev,
-                            pos_tev,
-                            base_lev,
-                            base_tev,
-                            p,
-                            convective_shed,
-                        )
-                        if ti.static(suction_lev):
-                            # LE suction over its critical value: shed the LEV that holds it.
-                            g1 = s_sys[b, 1, 0]
-                            g_crit = p.lesp_crit * v_ref.norm() * p.panel_length
-                            if ti.abs(g1) > g_crit:
-                                shed = 1
-                                s_sys[b, 0, 0] = g_crit if g1 > 0 else -g_crit
-                                moved = solve_surface(
-                                    b,
-                                    SUCTION,
-                                    kinv,
-                                    s_sys,
-                                    r_le,
-                                    e_t,
-                                    n,
-                                    pos_lev,
-                                    pos_tev,
-                                    base_lev,
-                                    base_tev,
-                                    p,
-                                    convective_shed,
-                                )
+                        moved = 0
+                        # One call site (a second inlined copy slows the whole step): the
+                        # attached solve, then, with the LE suction over its critical value,
+                        # the solve that sheds the LEV holding it there.
+                        for attempt in range(2):
+                            moved = solve_surface(
+                                b,
+                                mode,
+                                kinv,
+                                base_wash,
+                                s_sys,
+                                r_le,
+                                e_t,
+                                n,
+                                pos_lev,
+                                pos_tev,
+                                base_lev,
+                                base_tev,
+                                p,
+                                convective_shed,
+                            )
+                            again = 0
+                            if ti.static(suction_lev):
+                                g1 = s_sys[b, 1, 0]
+                                g_crit = p.lesp_crit * v_ref.norm() * p.panel_length
+                                if attempt == 0 and ti.abs(g1) > g_crit:
+                                    again = 1
+                                    shed = 1
+                                    mode = SUCTION
+                                    s_sys[b, 0, 0] = g_crit if g1 > 0 else -g_crit
+                            if again == 0:
+                                break
                         if moved == 0:
                             pos_lev = base_lev
                             pos_tev = base_tev
@@ -468,8 +490,10 @@ def _build(fp):
                             x = vort[b, 0, i]
                             z = vort[b, 1, i]
                             v = free_velocity(b, x, z, vort, n_gather)
-                            v += bound_velocity(b, x, z, s_bound, vort[b, 3, i])
-                            if i < wake0:
+                            if i >= wake0:
+                                v += bound_velocity(b, x, z, s_bound, p.bound_floor2)
+                            else:
+                                v += bound_velocity_smoothed(b, x, z, s_bound, vort[b, 3, i])
                                 q = i // 2
                                 drift = ti.Vector(
                                     [pairs[b, q, PAIR_DRIFT_X], pairs[b, q, PAIR_DRIFT_Z]]
