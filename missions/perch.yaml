@@ -20,9 +20,13 @@ model:
   wing: vpm                 # vpm | flat_plate (quasi-static baseline)
   bound_vortices: 20        # N_b
   core_radius_chords: 0.02  # r_c / c
-  shed_offset_chords: 0.02  # δ_s / c
+  shed_offset: convective   # convective (a fraction of the flow's travel past the edge) | fixed (paper)
+  shed_fraction: 0.25       # convective: that fraction (Katz & Plotkin: 0.2-0.3)
+  shed_floor_chords: 0.005  # convective: least distance from the edge / c
+  shed_offset_chords: 0.02  # fixed: δ_s / c
+  lev_criterion: suction    # suction (LE suction over the steady plate's at α_crit) | alpha (paper)
   decay_rate: 0.2           # γ [1/s]
-  alpha_crit_deg: 15.0      # LEV shed while |α| > α_crit
+  alpha_crit_deg: 15.0      # LEV shedding onset of the steady plate
   max_wake_particles: 60    # N_w,max
   merge_rule: weighted      # weighted (|Γ| centroid) | mean (paper)
   ref_chord_fraction: 0.25  # wing reference point x_w from the LE

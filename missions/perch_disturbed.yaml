@@ -14,6 +14,8 @@ simulation:
 disturbance:
   speed: 7.5                # m/s, measured between two pressure sensors
   separation: 0.28          # m, cannon cutout diameter
+  ring_model: paper_pair    # paper_pair (Γ from the speed) | kelvin_ring (a real ring's Γ, translation imposed)
+  cut: fade                 # cut by the wing: fade over d/U | instant (paper) | none
   center: [2.5, -2.5]       # m, pair centre when fired (cannon 2.5 m below the path)
   direction_deg: 90.0       # travel direction (up)
   inject_time: 0.05         # s after launch (the operator's nominal; SITL adds jitter)

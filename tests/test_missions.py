@@ -6,7 +6,14 @@ from dataclasses import asdict
 import pytest
 
 from vpm_taichi.glider import GliderParams
-from vpm_taichi.missions import MISSIONS_DIR, Mission, MissionError, load_mission, parse_mission
+from vpm_taichi.missions import (
+    MISSIONS_DIR,
+    Mission,
+    MissionError,
+    ModelSection,
+    load_mission,
+    parse_mission,
+)
 from vpm_taichi.model import VPMParams
 
 
@@ -79,3 +86,10 @@ def test_inconsistent_sections_are_refused_naming_the_values(data, expected):
     with pytest.raises(MissionError) as err:
         parse_mission(data, "mission x.yaml")
     assert expected in str(err.value) and "\n" not in str(err.value)
+
+
+def test_model_section_defaults_are_the_models():
+    """The mission's model defaults and the model's own agree (one source of truth), and the
+    shipped perch mission spells out those defaults."""
+    assert ModelSection().params() == VPMParams()
+    assert load_mission("perch.yaml").model.params() == VPMParams()

@@ -76,6 +76,7 @@ class ModelSection(_Strict):
     core_radius_chords: Annotated[float, Field(gt=0, le=0.5)] = 0.02
     shed_offset: Literal["convective", "fixed"] = "convective"
     shed_fraction: Annotated[float, Field(gt=0, le=1)] = 0.25
+    lev_criterion: Literal["suction", "alpha"] = "suction"
     shed_floor_chords: Annotated[float, Field(gt=0, le=0.5)] = 0.005
     shed_offset_chords: Annotated[float, Field(gt=0, le=0.5)] = 0.02
     decay_rate: Annotated[float, Field(ge=0, lt=1)] = 0.2
@@ -91,6 +92,7 @@ class ModelSection(_Strict):
             core_radius_chords=self.core_radius_chords,
             shed_offset=self.shed_offset,
             shed_fraction=self.shed_fraction,
+            lev_criterion=self.lev_criterion,
             shed_floor_chords=self.shed_floor_chords,
             shed_offset_chords=self.shed_offset_chords,
             decay_rate=self.decay_rate,
