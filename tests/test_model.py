@@ -338,3 +338,30 @@ def test_lev_sheds_once_the_le_suction_passes_that_of_the_steady_plate_at_alpha_
         first = s[np.argmax(shed)]
         assert (first > 5) if sheds == "late" else (first < 2)
         assert shed[s > first + 2].mean() > 0.9
+
+
+def test_ring_encounter_is_resolved_in_sub_steps_at_the_planners_step():
+    """The paper's pair meeting a prescribed plate near mid-chord (5 aim points over ±2 cm: a
+    single encounter is chaotic, 0.2 mm of aim moves the impulse by 18%). Taken whole, the
+    10 ms step gets the ring's mean impulse on the plate with the wrong sign (measured
+    −0.21 N s against +1.17 at 5 ms); in encounter sub-steps it is within 30% of 5 ms
+    (measured 1.04)."""
+    from dataclasses import replace
+
+    from vpm_taichi.validation import ring_impulse
+
+    vpm = VPMParams()
+
+    def mean_impulse(dt, vpm):
+        rings = [
+            Ring((2.646 + o, -2.5), math.pi / 2, 0.28, 7.5, 0.03)
+            for o in (-0.02, -0.01, 0, 0.01, 0.02)
+        ]
+        return np.mean([ring_impulse(dt, r, GLIDER, vpm)[1] for r in rings])
+
+    fine = mean_impulse(0.005, vpm)
+    coarse = mean_impulse(0.01, vpm)
+    whole = mean_impulse(0.01, replace(vpm, encounter_step_chords=100.0))
+    assert fine > 0.5  # a real upward kick
+    assert abs(coarse - fine) < 0.3 * fine
+    assert whole < 0.5 * fine

@@ -55,6 +55,7 @@ class VPMParams:
     shed_fraction: float = 0.25  # convective: fraction of the flow's travel past the edge
     lev_min_angle: float = math.radians(30.0)  # convective: LEV shed at least this far off
     # the chord line [rad]
+    encounter_step_chords: float = 0.15  # wing–ring closing per encounter sub-step / c
     min_det_ratio: float = 0.2  # convective: fall back to the fixed offsets below this
     shed_floor_chords: float = 0.005  # convective: least distance from the edge / c
     shed_cap_chords: float = 0.25  # convective: largest distance / c (far shed vortices

@@ -8,12 +8,15 @@ at once through broadcasting. The tests cross-check the kernel against it in flo
 
 from __future__ import annotations
 
+from dataclasses import fields
+
 import numpy as np
 
 from .glider import NX, PHI, THETA, THETADOT, XDOT, ZDOT, GliderParams, X, Z
 from .model import lesp_critical
 from .rollout import BatchState, RolloutResult, Simulator
 from .rollout_kernels import (
+    MAX_ENCOUNTER,
     MAX_SUBSTEPS,
     PAIR_AGE,
     PAIR_DRIFT_X,
@@ -188,26 +191,45 @@ def segments_cross(p1, p2, q1, q2) -> np.ndarray:
     return (d1 * d2 < 0) & (d3 * d4 < 0)
 
 
-def rollout(
-    sim: Simulator,
-    state: BatchState,
-    elevator_rate: np.ndarray | None = None,
-    kinematics: np.ndarray | None = None,
-) -> RolloutResult:
-    """Advance `state` in place, like `Simulator.rollout`, in the state's float type (no wake
-    recording)."""
-    gp, vpm, lay, dt = sim.glider, sim.vpm, sim.layout, sim.dt
+def encounter_substeps(sim: Simulator, state: BatchState) -> np.ndarray:
+    """Sub-steps (B,) of the coming step, as the kernel's `encounter_substeps`."""
+    gp, lay, dt = sim.glider, sim.layout, sim.dt
+    xg, vort, pairs = state.glider, state.vortices, state.pairs
+    th, w = xg[:, THETA], xg[:, THETADOT]
+    fwd = np.stack([np.cos(th), np.sin(th)], -1)
+    r_ref = xg[:, [X, Z]] - gp.wing_arm * fwd
+    v_ref = xg[:, [XDOT, ZDOT]] + gp.wing_arm * w[:, None] * np.stack([fwd[:, 1], -fwd[:, 0]], -1)
+    r_mid = r_ref - (0.5 * gp.chord - lay.reference) * fwd
+    n_sub = np.ones(state.batch, int)
+    for q in range(state.disturbance_active.shape[1]):
+        a, c = vort[:, :2, 2 * q], vort[:, :2, 2 * q + 1]
+        sep = np.maximum(np.linalg.norm(a - c, axis=-1), 1e-6)
+        speed = np.linalg.norm(v_ref, axis=-1) + np.linalg.norm(
+            pairs[:, q, PAIR_DRIFT_X : PAIR_DRIFT_X + 2], axis=-1
+        )
+        induced = np.abs(vort[:, 2, 2 * q]) / (2 * np.pi * sep)
+        speed = speed + np.where(pairs[:, q, PAIR_IMPOSED] == 0, induced, 0.0)
+        travel = speed * dt
+        n = np.minimum(np.ceil(travel / (sim.vpm.encounter_step_chords * gp.chord)), MAX_ENCOUNTER)
+        for k, r in enumerate((a, c)):
+            reach = 0.5 * gp.chord + travel + np.sqrt(np.sqrt(vort[:, 3, 2 * q + k]))
+            near = (state.disturbance_active[:, q] != 0) & (
+                np.linalg.norm(r - r_mid, axis=-1) < reach
+            )
+            n_sub = np.where(near, np.maximum(n_sub, n), n_sub)
+    return n_sub.astype(int)
+
+
+def _step(sim: Simulator, state: BatchState, h: float, decay, lesp: float) -> dict:
+    """One model step of length h of every instance in `state` (in place, without the glider
+    step): the loads and the circulation outputs."""
+    gp, vpm, lay = sim.glider, sim.vpm, sim.layout
     n = state.batch
-    steps = kinematics.shape[-2] if kinematics is not None else np.shape(elevator_rate)[-1]
-    u = np.broadcast_to(0.0 if elevator_rate is None else elevator_rate, (n, steps))
-    ft = state.glider.dtype
-    lesp = lesp_critical(lay, vpm.alpha_crit)
     nb, n_pairs = vpm.bound_vortices, state.disturbance_active.shape[1]
     w0 = 2 * n_pairs
     slot = np.arange(state.vortices.shape[2])
     rows = np.arange(n)
     core4 = lay.core_radius**4
-    decay = ft.type(np.exp(-vpm.decay_rate * dt))
     xg, gb, vort, nw, dact, pairs = (
         state.glider,
         state.gamma_bound,
@@ -216,6 +238,182 @@ def rollout(
         state.disturbance_active,
         state.pairs,
     )
+    ft = xg.dtype
+    out = {
+        "bound_circulation": np.zeros(n, ft),
+        "total_circulation": np.zeros(n, ft),
+        "impulse": np.zeros((n, 2), ft),
+    }
+    th = xg[:, THETA]
+    fwd = np.stack([np.cos(th), np.sin(th)], -1)
+    e_t, normal = -fwd, np.stack([-np.sin(th), np.cos(th)], -1)
+    w = xg[:, THETADOT]
+    r_ref = xg[:, [X, Z]] - gp.wing_arm * fwd
+    v_ref = xg[:, [XDOT, ZDOT]] + gp.wing_arm * w[:, None] * np.stack([fwd[:, 1], -fwd[:, 0]], -1)
+    r_le = r_ref - lay.reference * e_t
+    a = th - np.arctan2(v_ref[:, 1], v_ref[:, 0])
+    alpha = a - 2 * np.pi * np.floor((a + np.pi) / (2 * np.pi))
+    f_w, m_w, shed = np.zeros((n, 2)), np.zeros(n), np.zeros(n, bool)
+
+    if vpm.wing_model == "vpm":
+        vort[:, 2, w0:] *= decay
+        free_total = vort[:, 2].sum(1)
+        # No-through-flow at the collocation points plus Kelvin.
+        rc = on_plate(r_le, e_t, lay.collocation)
+        v = free_velocity(rc, vort) - plate_velocity(rc, r_ref, v_ref, w)
+        rhs = np.concatenate([-(v * normal[:, None]).sum(-1), -free_total[:, None]], 1)
+        # Shed positions along the chord's extension: fixed, or a fraction of the flow's
+        # travel past the edge over the step.
+        base_lev = r_le + lay.lev * e_t
+        base_tev = r_le + lay.tev * e_t
+        pos_lev, pos_tev, thr = base_lev, base_tev, None
+        if vpm.shed_offset == "convective":
+            frac, c = vpm.shed_fraction * h, gp.chord
+            lo, hi = vpm.shed_floor_chords * c, vpm.shed_cap_chords * c
+            travel = frac * np.linalg.norm(v[:, [0, -1]], axis=-1)
+            d_lev, d_tev = np.clip(travel, lo, hi).T
+            pos_lev = r_le + d_lev[:, None] * lev_direction(v[:, 0], normal, vpm.lev_min_angle)
+            pos_tev = r_le + (c + d_tev)[:, None] * e_t
+            thr = vpm.min_det_ratio
+        rb = on_plate(r_le, e_t, lay.bound)
+        k_sys = surface_system(rc, rb, pos_lev, pos_tev, normal, core4)
+        k_base = surface_system(rc, rb, base_lev, base_tev, normal, core4)
+        no_lev = np.full(n, nb)  # row 0 → Γ_LEV = 0
+        if vpm.lev_criterion == "alpha":
+            shed = np.abs(alpha) > vpm.alpha_crit
+            row0 = np.where(shed, -1, no_lev)
+            gam_s, moved = solve_surface(k_sys, k_base, rhs, row0, np.zeros(n), thr)
+        else:
+            gam_s, moved = solve_surface(k_sys, k_base, rhs, no_lev, np.zeros(n), thr)
+            g_crit = lesp * np.linalg.norm(v_ref, axis=-1) * lay.panel_length
+            shed = np.abs(gam_s[:, 0]) > g_crit
+            held, moved_s = solve_surface(
+                k_sys, k_base, rhs, np.zeros(n, int), np.sign(gam_s[:, 0]) * g_crit, thr
+            )
+            gam_s = np.where(shed[:, None], held, gam_s)
+            moved = np.where(shed, moved_s, moved)
+        pos_lev = np.where(moved[:, None], pos_lev, base_lev)
+        pos_tev = np.where(moved[:, None], pos_tev, base_tev)
+        g_lev = gam_s[:, nb]
+        # Shed LEV (where separated) and TEV into the next free wake slots.
+        for mask, pos_shed, g_shed in (
+            (shed, pos_lev, g_lev),
+            (None, pos_tev, gam_s[:, nb + 1]),
+        ):
+            sel = rows if mask is None else rows[mask]
+            pos = pos_shed[sel]
+            vort[sel, 0, w0 + nw[sel]] = pos[:, 0]
+            vort[sel, 1, w0 + nw[sel]] = pos[:, 1]
+            vort[sel, 2, w0 + nw[sel]] = g_shed[sel]
+            nw[sel] += 1
+        # Unsteady Bernoulli loads at the bound vortices.
+        v = free_velocity(rb, vort) - plate_velocity(rb, r_ref, v_ref, w)
+        vt = (v * e_t[:, None]).sum(-1)
+        g_new = gam_s[:, :nb]
+        cum = np.cumsum(g_new - gb, axis=1)
+        dp = gp.air_density * (g_new / lay.panel_length * vt + (cum + g_lev[:, None]) / h)
+        f = lay.panel_length * gp.span * dp
+        f_w = f.sum(1)[:, None] * normal
+        m_w = -(f * (lay.bound - lay.reference)).sum(1)
+        gb[:] = g_new
+        out["bound_circulation"] = g_new.sum(1)
+        out["total_circulation"] = g_new.sum(1) + vort[:, 2].sum(1)
+        imp_b = (g_new[..., None] * np.stack([rb[..., 1], -rb[..., 0]], -1)).sum(1)
+        imp_f = (vort[:, 2, :, None] * np.stack([vort[:, 1], -vort[:, 0]], -1)).sum(1)
+        out["impulse"] = imp_b + imp_f
+        # Velocities of the free vortices (plus a pair's drift), the cut and fade of the
+        # disturbance pairs, then convection.
+        pts = np.moveaxis(vort[:, :2], 1, 2)
+        vel = free_velocity(pts, vort) + bound_velocity(
+            pts, rb, g_new, vort[:, 3], lay.core_radius**2, slot < w0
+        )
+        drift = np.repeat(pairs[:, :, PAIR_DRIFT_X : PAIR_DRIFT_X + 2], 2, axis=1)
+        imposed = np.repeat(pairs[:, :, PAIR_IMPOSED], 2, axis=1)[..., None] != 0
+        vel[:, :w0] = np.where(imposed, drift, vel[:, :w0] + drift)
+        q1 = r_le - 0.02 * gp.chord * normal
+        q2 = q1 + gp.chord * e_t
+        for q in range(n_pairs):
+            old_a, old_b = pts[:, 2 * q], pts[:, 2 * q + 1]
+            new_a, new_b = old_a + h * vel[:, 2 * q], old_b + h * vel[:, 2 * q + 1]
+            mid_old, mid_new = 0.5 * (old_a + old_b), 0.5 * (new_a + new_b)
+            crossed = segments_cross(new_a, new_b, q1, q2) | segments_cross(
+                mid_old, mid_new, q1, q2
+            )
+            live_q = dact[:, q] != 0
+            age = pairs[:, q, PAIR_AGE]
+            crossed &= pairs[:, q, PAIR_FADE] >= 0
+            h_old = ((mid_old - q1) * normal).sum(-1)
+            h_new = ((mid_new - q1) * normal).sum(-1)
+            same = h_old == h_new
+            lam = np.where(same, 1.0, np.clip(h_old / np.where(same, 1.0, h_old - h_new), 0, 1))
+            age = np.where(age >= 0, age + h, np.where(crossed, (1.0 - lam) * h, age))
+            pairs[live_q, q, PAIR_AGE] = age[live_q]
+            cut = live_q & (age >= 0)
+            fade = pairs[:, q, PAIR_FADE]
+            left = np.where(fade > 0, np.maximum(0.0, 1.0 - age / np.where(fade > 0, fade, 1)), 0)
+            g_left = left * pairs[:, q, PAIR_GAMMA]
+            vort[cut, 2, 2 * q] = g_left[cut]
+            vort[cut, 2, 2 * q + 1] = -g_left[cut]
+            dact[cut & (left <= 0), q] = 0
+        live = slot[None, :] < (w0 + nw)[:, None]
+        new_pts = pts + np.where(live[..., None], vel * h, 0.0)
+        # Wake vortices near a live disturbance vortex: midpoint sub-steps through its field.
+        if w0 > 0:
+            src = (pts[:, :w0], vel[:, :w0], vort[:, 2, :w0], vort[:, 3, :w0])
+
+            wake = live & (slot[None, :] >= w0) & (dact != 0).any(1)[:, None]
+            v_dist, near2 = disturbance_velocity(pts, np.zeros(pts.shape[:2]), *src)
+            near2 = np.where(src[2][:, None, :] != 0, near2, np.inf).min(-1)
+            ratio = np.sqrt((v_dist * v_dist).sum(-1) * h * h / near2) / SUBSTEP_FRACTION
+            n_sub = np.where(wake, np.minimum(np.ceil(ratio), MAX_SUBSTEPS), 1).astype(int)
+            sub = n_sub > 1
+            if sub.any():
+                v_rest = vel - v_dist
+                hs = h / n_sub
+                pos = pts.copy()
+                for k in range(n_sub.max()):
+                    on = (k < n_sub) & sub
+                    v1, _ = disturbance_velocity(pos, k * hs, *src)
+                    mid = pos + 0.5 * hs[..., None] * (v_rest + v1)
+                    v2, _ = disturbance_velocity(mid, (k + 0.5) * hs, *src)
+                    pos = np.where(on[..., None], pos + hs[..., None] * (v_rest + v2), pos)
+                new_pts = np.where(sub[..., None], pos, new_pts)
+        vort[:, :2] = np.moveaxis(new_pts, 2, 1)
+        # Merge the two oldest wake vortices while over N_w,max.
+        while (over := nw > vpm.max_wake).any():
+            m = rows[over]
+            g0, g1 = vort[m, 2, w0], vort[m, 2, w0 + 1]
+            wsum = np.abs(g0) + np.abs(g1)
+            a0 = np.full(len(m), 0.5)
+            if vpm.merge_rule == "weighted":
+                a0 = np.where(wsum > 0, np.abs(g0) / np.where(wsum > 0, wsum, 1.0), 0.5)
+            vort[m, :2, w0] = (
+                a0[:, None] * vort[m, :2, w0] + (1 - a0)[:, None] * vort[m, :2, w0 + 1]
+            )
+            vort[m, 2, w0] = g0 + g1
+            vort[m, :3, w0 + 1 : -1] = vort[m, :3, w0 + 2 :]
+            vort[m, 2, w0 + nw[m] - 1] = 0.0
+            nw[m] -= 1
+    else:
+        f_w = flat_plate_force(th, v_ref, gp.wing_area, gp.air_density)
+    out.update(force=f_w, moment=m_w, alpha=alpha, shed=shed)
+    return out
+
+
+def rollout(
+    sim: Simulator,
+    state: BatchState,
+    elevator_rate: np.ndarray | None = None,
+    kinematics: np.ndarray | None = None,
+) -> RolloutResult:
+    """Advance `state` in place, like `Simulator.rollout`, in the state's float type (no wake
+    recording). Instances meeting a ring take the step in sub-steps, grouped by their count."""
+    gp, vpm, dt = sim.glider, sim.vpm, sim.dt
+    n = state.batch
+    steps = kinematics.shape[-2] if kinematics is not None else np.shape(elevator_rate)[-1]
+    u = np.broadcast_to(0.0 if elevator_rate is None else elevator_rate, (n, steps))
+    ft = state.glider.dtype
+    lesp = lesp_critical(sim.layout, vpm.alpha_crit)
     res = {
         k: np.zeros(shape, ft)
         for k, shape in {
@@ -229,170 +427,44 @@ def rollout(
             "impulse": (n, steps, 2),
         }.items()
     }
+    names = [f.name for f in fields(BatchState)]
     for t in range(steps):
         if kinematics is not None:
-            xg[:] = np.broadcast_to(kinematics, (n, steps, NX))[:, t]
-        res["traj"][:, t] = xg
-        th = xg[:, THETA]
-        fwd = np.stack([np.cos(th), np.sin(th)], -1)
-        e_t, normal = -fwd, np.stack([-np.sin(th), np.cos(th)], -1)
-        w = xg[:, THETADOT]
-        r_ref = xg[:, [X, Z]] - gp.wing_arm * fwd
-        v_ref = xg[:, [XDOT, ZDOT]] + gp.wing_arm * w[:, None] * np.stack(
-            [fwd[:, 1], -fwd[:, 0]], -1
-        )
-        r_le = r_ref - lay.reference * e_t
-        a = th - np.arctan2(v_ref[:, 1], v_ref[:, 0])
-        alpha = a - 2 * np.pi * np.floor((a + np.pi) / (2 * np.pi))
-        f_w, m_w, shed = np.zeros((n, 2)), np.zeros(n), np.zeros(n, bool)
-
+            state.glider[:] = np.broadcast_to(kinematics, (n, steps, NX))[:, t]
+        res["traj"][:, t] = state.glider
+        n_sub = np.ones(n, int)
         if vpm.wing_model == "vpm":
-            vort[:, 2, w0:] *= decay
-            free_total = vort[:, 2].sum(1)
-            # No-through-flow at the collocation points plus Kelvin.
-            rc = on_plate(r_le, e_t, lay.collocation)
-            v = free_velocity(rc, vort) - plate_velocity(rc, r_ref, v_ref, w)
-            rhs = np.concatenate([-(v * normal[:, None]).sum(-1), -free_total[:, None]], 1)
-            # Shed positions along the chord's extension: fixed, or a fraction of the flow's
-            # travel past the edge over the step.
-            base_lev = r_le + lay.lev * e_t
-            base_tev = r_le + lay.tev * e_t
-            pos_lev, pos_tev, thr = base_lev, base_tev, None
-            if vpm.shed_offset == "convective":
-                frac, c = vpm.shed_fraction * dt, gp.chord
-                lo, hi = vpm.shed_floor_chords * c, vpm.shed_cap_chords * c
-                travel = frac * np.linalg.norm(v[:, [0, -1]], axis=-1)
-                d_lev, d_tev = np.clip(travel, lo, hi).T
-                pos_lev = r_le + d_lev[:, None] * lev_direction(v[:, 0], normal, vpm.lev_min_angle)
-                pos_tev = r_le + (c + d_tev)[:, None] * e_t
-                thr = vpm.min_det_ratio
-            rb = on_plate(r_le, e_t, lay.bound)
-            k_sys = surface_system(rc, rb, pos_lev, pos_tev, normal, core4)
-            k_base = surface_system(rc, rb, base_lev, base_tev, normal, core4)
-            no_lev = np.full(n, nb)  # row 0 → Γ_LEV = 0
-            if vpm.lev_criterion == "alpha":
-                shed = np.abs(alpha) > vpm.alpha_crit
-                row0 = np.where(shed, -1, no_lev)
-                gam_s, moved = solve_surface(k_sys, k_base, rhs, row0, np.zeros(n), thr)
-            else:
-                gam_s, moved = solve_surface(k_sys, k_base, rhs, no_lev, np.zeros(n), thr)
-                g_crit = lesp * np.linalg.norm(v_ref, axis=-1) * lay.panel_length
-                shed = np.abs(gam_s[:, 0]) > g_crit
-                held, moved_s = solve_surface(
-                    k_sys, k_base, rhs, np.zeros(n, int), np.sign(gam_s[:, 0]) * g_crit, thr
-                )
-                gam_s = np.where(shed[:, None], held, gam_s)
-                moved = np.where(shed, moved_s, moved)
-            pos_lev = np.where(moved[:, None], pos_lev, base_lev)
-            pos_tev = np.where(moved[:, None], pos_tev, base_tev)
-            g_lev = gam_s[:, nb]
-            # Shed LEV (where separated) and TEV into the next free wake slots.
-            for mask, pos_shed, g_shed in (
-                (shed, pos_lev, g_lev),
-                (None, pos_tev, gam_s[:, nb + 1]),
-            ):
-                sel = rows if mask is None else rows[mask]
-                pos = pos_shed[sel]
-                vort[sel, 0, w0 + nw[sel]] = pos[:, 0]
-                vort[sel, 1, w0 + nw[sel]] = pos[:, 1]
-                vort[sel, 2, w0 + nw[sel]] = g_shed[sel]
-                nw[sel] += 1
-            # Unsteady Bernoulli loads at the bound vortices.
-            v = free_velocity(rb, vort) - plate_velocity(rb, r_ref, v_ref, w)
-            vt = (v * e_t[:, None]).sum(-1)
-            g_new = gam_s[:, :nb]
-            cum = np.cumsum(g_new - gb, axis=1)
-            dp = gp.air_density * (g_new / lay.panel_length * vt + (cum + g_lev[:, None]) / dt)
-            f = lay.panel_length * gp.span * dp
-            f_w = f.sum(1)[:, None] * normal
-            m_w = -(f * (lay.bound - lay.reference)).sum(1)
-            gb[:] = g_new
-            res["bound_circulation"][:, t] = g_new.sum(1)
-            res["total_circulation"][:, t] = g_new.sum(1) + vort[:, 2].sum(1)
-            imp_b = (g_new[..., None] * np.stack([rb[..., 1], -rb[..., 0]], -1)).sum(1)
-            imp_f = (vort[:, 2, :, None] * np.stack([vort[:, 1], -vort[:, 0]], -1)).sum(1)
-            res["impulse"][:, t] = imp_b + imp_f
-            # Velocities of the free vortices (plus a pair's drift), the cut and fade of the
-            # disturbance pairs, then convection.
-            pts = np.moveaxis(vort[:, :2], 1, 2)
-            vel = free_velocity(pts, vort) + bound_velocity(
-                pts, rb, g_new, vort[:, 3], lay.core_radius**2, slot < w0
-            )
-            drift = np.repeat(pairs[:, :, PAIR_DRIFT_X : PAIR_DRIFT_X + 2], 2, axis=1)
-            imposed = np.repeat(pairs[:, :, PAIR_IMPOSED], 2, axis=1)[..., None] != 0
-            vel[:, :w0] = np.where(imposed, drift, vel[:, :w0] + drift)
-            q1 = r_le - 0.02 * gp.chord * normal
-            q2 = q1 + gp.chord * e_t
-            for q in range(n_pairs):
-                old_a, old_b = pts[:, 2 * q], pts[:, 2 * q + 1]
-                new_a, new_b = old_a + dt * vel[:, 2 * q], old_b + dt * vel[:, 2 * q + 1]
-                mid_old, mid_new = 0.5 * (old_a + old_b), 0.5 * (new_a + new_b)
-                crossed = segments_cross(new_a, new_b, q1, q2) | segments_cross(
-                    mid_old, mid_new, q1, q2
-                )
-                live_q = dact[:, q] != 0
-                age = pairs[:, q, PAIR_AGE]
-                crossed &= pairs[:, q, PAIR_FADE] >= 0
-                h_old = ((mid_old - q1) * normal).sum(-1)
-                h_new = ((mid_new - q1) * normal).sum(-1)
-                same = h_old == h_new
-                lam = np.where(same, 1.0, np.clip(h_old / np.where(same, 1.0, h_old - h_new), 0, 1))
-                age = np.where(age >= 0, age + dt, np.where(crossed, (1.0 - lam) * dt, age))
-                pairs[live_q, q, PAIR_AGE] = age[live_q]
-                cut = live_q & (age >= 0)
-                fade = pairs[:, q, PAIR_FADE]
-                left = np.where(
-                    fade > 0, np.maximum(0.0, 1.0 - age / np.where(fade > 0, fade, 1)), 0
-                )
-                g_left = left * pairs[:, q, PAIR_GAMMA]
-                vort[cut, 2, 2 * q] = g_left[cut]
-                vort[cut, 2, 2 * q + 1] = -g_left[cut]
-                dact[cut & (left <= 0), q] = 0
-            live = slot[None, :] < (w0 + nw)[:, None]
-            new_pts = pts + np.where(live[..., None], vel * dt, 0.0)
-            # Wake vortices near a live disturbance vortex: midpoint sub-steps through its field.
-            if w0 > 0:
-                src = (pts[:, :w0], vel[:, :w0], vort[:, 2, :w0], vort[:, 3, :w0])
-
-                wake = live & (slot[None, :] >= w0) & (dact != 0).any(1)[:, None]
-                v_dist, near2 = disturbance_velocity(pts, np.zeros(pts.shape[:2]), *src)
-                near2 = np.where(src[2][:, None, :] != 0, near2, np.inf).min(-1)
-                ratio = np.sqrt((v_dist * v_dist).sum(-1) * dt * dt / near2) / SUBSTEP_FRACTION
-                n_sub = np.where(wake, np.minimum(np.ceil(ratio), MAX_SUBSTEPS), 1).astype(int)
-                sub = n_sub > 1
-                if sub.any():
-                    v_rest = vel - v_dist
-                    h = dt / n_sub
-                    pos = pts.copy()
-                    for k in range(n_sub.max()):
-                        on = (k < n_sub) & sub
-                        v1, _ = disturbance_velocity(pos, k * h, *src)
-                        mid = pos + 0.5 * h[..., None] * (v_rest + v1)
-                        v2, _ = disturbance_velocity(mid, (k + 0.5) * h, *src)
-                        pos = np.where(on[..., None], pos + h[..., None] * (v_rest + v2), pos)
-                    new_pts = np.where(sub[..., None], pos, new_pts)
-            vort[:, :2] = np.moveaxis(new_pts, 2, 1)
-            # Merge the two oldest wake vortices while over N_w,max.
-            while (over := nw > vpm.max_wake).any():
-                m = rows[over]
-                g0, g1 = vort[m, 2, w0], vort[m, 2, w0 + 1]
-                wsum = np.abs(g0) + np.abs(g1)
-                a0 = np.full(len(m), 0.5)
-                if vpm.merge_rule == "weighted":
-                    a0 = np.where(wsum > 0, np.abs(g0) / np.where(wsum > 0, wsum, 1.0), 0.5)
-                vort[m, :2, w0] = (
-                    a0[:, None] * vort[m, :2, w0] + (1 - a0)[:, None] * vort[m, :2, w0 + 1]
-                )
-                vort[m, 2, w0] = g0 + g1
-                vort[m, :3, w0 + 1 : -1] = vort[m, :3, w0 + 2 :]
-                vort[m, 2, w0 + nw[m] - 1] = 0.0
-                nw[m] -= 1
-        else:
-            f_w = flat_plate_force(th, v_ref, gp.wing_area, gp.air_density)
-        res["force"][:, t], res["moment"][:, t] = f_w, m_w
-        res["alpha"][:, t], res["shed"][:, t] = alpha, shed
-        if kinematics is None:
-            xg[:] = glider_step(xg, u[:, t], f_w, m_w, gp, dt)
-    res["traj"][:, steps] = xg
+            n_sub = encounter_substeps(sim, state)
+        for k in np.unique(n_sub):
+            idx = np.where(n_sub == k)[0]
+            sub = BatchState(**{name: getattr(state, name)[idx].copy() for name in names})
+            h = dt / k
+            decay = ft.type(np.exp(-vpm.decay_rate * h))
+            g_start = sub.glider.copy()
+            acc = {"force": 0.0, "moment": 0.0}
+            for j in range(k):
+                if kinematics is not None:
+                    for i, rate in ((X, XDOT), (Z, ZDOT), (THETA, THETADOT)):
+                        sub.glider[:, i] = g_start[:, i] + j * h * g_start[:, rate]
+                o = _step(sim, sub, h, decay, lesp)
+                acc["force"] = acc["force"] + o["force"]
+                acc["moment"] = acc["moment"] + o["moment"]
+                if j == 0:
+                    res["alpha"][idx, t], shed = o["alpha"], o["shed"]
+                shed = shed | o["shed"]
+                if kinematics is None:
+                    sub.glider[:] = glider_step(
+                        sub.glider, u[idx, t], o["force"], o["moment"], gp, h
+                    )
+            if kinematics is not None:
+                sub.glider[:] = g_start
+            for name in names:
+                getattr(state, name)[idx] = getattr(sub, name)
+            res["force"][idx, t] = acc["force"] / k
+            res["moment"][idx, t] = acc["moment"] / k
+            res["shed"][idx, t] = shed
+            for name in ("bound_circulation", "total_circulation", "impulse"):
+                res[name][idx, t] = o[name]
+    res["traj"][:, steps] = state.glider
     res["shed"] = res["shed"].astype(np.int32)
     return RolloutResult(**res)

@@ -270,6 +270,8 @@ class Simulator:
             lev_clearance=math.sin(vpm.lev_min_angle),
             min_det_ratio=vpm.min_det_ratio,
             decay_factor=math.exp(-vpm.decay_rate * dt),
+            decay_rate=vpm.decay_rate,
+            encounter_step=vpm.encounter_step_chords * glider.chord,
             alpha_crit=vpm.alpha_crit,
             lesp_crit=lesp_critical(self.layout, vpm.alpha_crit),
             cut_offset=0.02 * glider.chord,

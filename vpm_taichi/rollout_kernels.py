@@ -43,7 +43,20 @@ import math
 
 import taichi as ti
 
-from .glider import NX, THETA, THETADOT, clamp, cross2, flat_plate_force, glider_step, plate_normal
+from .glider import (
+    NX,
+    THETA,
+    THETADOT,
+    XDOT,
+    ZDOT,
+    X,
+    Z,
+    clamp,
+    cross2,
+    flat_plate_force,
+    glider_step,
+    plate_normal,
+)
 from .glider import wing_kinematics as _wing_kinematics
 from .model import ATTACHED, SEPARATED, SUCTION
 
@@ -59,6 +72,8 @@ INV_2PI = 1.0 / (2.0 * math.pi)
 #: nearest disturbance vortex; at most this many sub-steps.
 SUBSTEP_FRACTION = 0.2
 MAX_SUBSTEPS = 64
+#: At most this many sub-steps of the whole step during a ring's encounter with the wing.
+MAX_ENCOUNTER = 16
 #: Columns of the per-pair state `pairs` (B, D, 5).
 PAIR_DRIFT_X, PAIR_DRIFT_Z, PAIR_GAMMA, PAIR_AGE, PAIR_FADE, PAIR_IMPOSED = range(6)
 N_PAIR = 6
@@ -211,6 +226,34 @@ def solve_surface(
 
 
 @ti.func
+def encounter_substeps(b, g, vort: ti.template(), dact: ti.template(), pairs: ti.template(), p):
+    """Sub-steps for the coming step: 1, or, while a live disturbance vortex is within one
+    step's relative travel of the wing (plus half a chord and its core), enough that the
+    wing and the ring close by at most `encounter_step` per sub-step (≤ MAX_ENCOUNTER)."""
+    r_ref, v_ref, _ = _wing_kinematics(g, p.wing_arm)
+    e_t = -ti.Vector([ti.cos(g[THETA]), ti.sin(g[THETA])])
+    r_mid = r_ref + (0.5 * p.chord - p.ref_s) * e_t
+    n_sub = 1
+    for q in range(dact.shape[1]):
+        if dact[b, q] != 0:
+            a = ti.Vector([vort[b, 0, 2 * q], vort[b, 1, 2 * q]])
+            c = ti.Vector([vort[b, 0, 2 * q + 1], vort[b, 1, 2 * q + 1]])
+            sep = ti.max((a - c).norm(), 1e-6)
+            drift = ti.Vector([pairs[b, q, PAIR_DRIFT_X], pairs[b, q, PAIR_DRIFT_Z]])
+            speed = v_ref.norm() + drift.norm()
+            if pairs[b, q, PAIR_IMPOSED] == 0.0:
+                speed += ti.abs(vort[b, 2, 2 * q]) / (2.0 * math.pi * sep)
+            travel = speed * p.dt
+            for k in ti.static(range(2)):
+                r = a if k == 0 else c
+                reach = 0.5 * p.chord + travel + ti.sqrt(ti.sqrt(vort[b, 3, 2 * q + k]))
+                if (r - r_mid).norm() < reach:
+                    n = ti.cast(ti.ceil(travel / p.encounter_step), ti.i32)
+                    n_sub = ti.max(n_sub, ti.min(n, MAX_ENCOUNTER))
+    return n_sub
+
+
+@ti.func
 def disturbance_velocity(b, x, z, vort: ti.template(), vel: ti.template(), n, tau):
     """Velocity at (x, z) of the disturbance vortices [0, n) moved by tau·velocity, and the
     squared distance (core² added) to the nearest live one."""
@@ -290,6 +333,8 @@ def _build(fp):
         lev_clearance=fp,  # convective shedding: sine of the LEV's least angle off the chord
         min_det_ratio=fp,  # convective shedding: least |det 𝒦 / det 𝒦₀| before falling back
         decay_factor=fp,  # e^{-γ Δt}
+        decay_rate=fp,  # γ, for sub-steps
+        encounter_step=fp,  # closing distance of wing and ring per encounter sub-step [m]
         alpha_crit=fp,
         lesp_crit=fp,  # LESP_crit: Γ_b1,crit / (|v_w| l_b)
         cut_offset=fp,  # chord line offset against n for the disturbance cut (0.02 c)
@@ -346,278 +391,322 @@ def _build(fp):
                             g[i] = kin[b, t, i]
                     for i in ti.static(range(NX)):
                         traj[b, t, i] = g[i]
-                    r_ref, v_ref, _ = _wing_kinematics(g, p.wing_arm)
-                    w = g[THETADOT]
-                    e_t = -ti.Vector([ti.cos(g[THETA]), ti.sin(g[THETA])])
-                    n = plate_normal(g[THETA])
-                    r_le = r_ref - p.ref_s * e_t
-                    alpha = wrap_angle(g[THETA] - ti.atan2(v_ref[1], v_ref[0]))
-                    f_w = ti.Vector([0.0, 0.0])
-                    m_w = 0.0
-                    shed = 0
-                    if ti.static(vpm_wing):
-                        n_free = wake0 + nw
-                        free_total = 0.0
-                        for j in range(n_free):
-                            if j >= wake0:
-                                vort[b, 2, j] = vort[b, 2, j] * p.decay_factor
-                            free_total += vort[b, 2, j]
-                        for i in range(nb):
-                            rb = r_le + ((i + 0.5) * p.panel_length) * e_t
-                            s_bound[b, 0, i] = rb[0]
-                            s_bound[b, 1, i] = rb[1]
-                        n_gather = lane_padded(n_free, n_slots)
-                        # No-through-flow at each collocation point, ṽ = v_free - v_plate.
-                        v_le = ti.Vector([0.0, 0.0])
-                        v_te = ti.Vector([0.0, 0.0])
-                        for i in range(nb + 1):
-                            r = r_le + (i * p.panel_length) * e_t
-                            v = free_velocity(b, r[0], r[1], vort, n_gather)
-                            v -= v_ref + w * ti.Vector([-(r - r_ref)[1], (r - r_ref)[0]])
-                            s_sys[b, 0, i] = -v.dot(n)
-                            if i == 0:
-                                v_le = v
-                            if i == nb:
-                                v_te = v
-                        s_sys[b, 0, nb + 1] = -free_total
-                        base_lev = r_le + p.lev_s * e_t
-                        base_tev = r_le + p.tev_s * e_t
-                        pos_lev = base_lev
-                        pos_tev = base_tev
-                        if ti.static(convective_shed):
-                            frac_dt = p.shed_fraction * p.dt
-                            tev_s = p.chord + clamp(frac_dt * v_te.norm(), p.shed_floor, p.shed_cap)
-                            # The LEV leaves along the flow past the LE (the shear layer over
-                            # the suction side), turned off the chord to at least the angle
-                            # asin(lev_clearance): a vortex lying over the plate near it would
-                            # mimic the bound vortices below and make the system singular.
-                            lev_d = clamp(frac_dt * v_le.norm(), p.shed_floor, p.shed_cap)
-                            dirv = v_le / ti.max(v_le.norm(), 1e-12)
-                            h = dirv.dot(n)
-                            if ti.abs(h) < p.lev_clearance:
-                                side = 1.0 if h >= 0 else -1.0
-                                tang = dirv - h * n
-                                tang = tang / ti.max(tang.norm(), 1e-12)
-                                cos_min = ti.sqrt(1.0 - p.lev_clearance**2)
-                                dirv = cos_min * tang + side * p.lev_clearance * n
-                            off = lev_d * dirv
-                            pos_lev = r_le + off
-                            pos_tev = r_le + tev_s * e_t
-                        mode = ATTACHED
-                        if ti.static(not suction_lev):
-                            if ti.abs(alpha) > p.alpha_crit:
-                                shed = 1
-                                mode = SEPARATED
-                        moved = 0
-                        # One call site (a second inlined copy slows the whole step): the
-                        # attached solve, then, with the LE suction over its critical value,
-                        # the solve that sheds the LEV holding it there.
-                        for attempt in range(2):
-                            moved = solve_surface(
-                                b,
-                                mode,
-                                kinv,
-                                base_wash,
-                                s_sys,
-                                r_le,
-                                e_t,
-                                n,
-                                pos_lev,
-                                pos_tev,
-                                base_lev,
-                                base_tev,
-                                p,
-                                convective_shed,
-                            )
-                            again = 0
-                            if ti.static(suction_lev):
-                                g1 = s_sys[b, 1, 0]
-                                g_crit = p.lesp_crit * v_ref.norm() * p.panel_length
-                                if attempt == 0 and ti.abs(g1) > g_crit:
-                                    again = 1
-                                    shed = 1
-                                    mode = SUCTION
-                                    s_sys[b, 0, 0] = g_crit if g1 > 0 else -g_crit
-                            if again == 0:
-                                break
-                        if moved == 0:
-                            pos_lev = base_lev
-                            pos_tev = base_tev
-                        g_lev = s_sys[b, 1, nb]
-                        # Shed vortices join the wake now: they are part of the flow at time t.
-                        if shed != 0:
-                            vort[b, 0, n_free] = pos_lev[0]
-                            vort[b, 1, n_free] = pos_lev[1]
-                            vort[b, 2, n_free] = g_lev
-                            n_free += 1
-                        vort[b, 0, n_free] = pos_tev[0]
-                        vort[b, 1, n_free] = pos_tev[1]
-                        vort[b, 2, n_free] = s_sys[b, 1, nb + 1]
-                        n_free += 1
-                        nw = n_free - wake0
-                        n_gather = lane_padded(n_free, n_slots)
-                        # Unsteady Bernoulli: Δp_i = ρ[Γ_i/l_b ṽ·e_t + ∂/∂t Σ_{j≤i}Γ_j + Γ_LEV/Δt].
-                        cum = 0.0
-                        imp = ti.Vector([0.0, 0.0])
-                        bound_total = 0.0
-                        for i in range(nb):
-                            rb = ti.Vector([s_bound[b, 0, i], s_bound[b, 1, i]])
-                            v = free_velocity(b, rb[0], rb[1], vort, n_gather)
-                            v -= v_ref + w * ti.Vector([-(rb - r_ref)[1], (rb - r_ref)[0]])
-                            g_new = s_sys[b, 1, i]
-                            cum += g_new - gb[b, i]
-                            dp = p.air_density * (
-                                g_new / p.panel_length * v.dot(e_t) + (cum + g_lev) / p.dt
-                            )
-                            f = p.panel_length * p.span * dp
-                            f_w += f * n
-                            m_w -= f * ((i + 0.5) * p.panel_length - p.ref_s)  # nose-up positive
-                            gb[b, i] = g_new
-                            s_bound[b, 2, i] = g_new
-                            bound_total += g_new
-                            imp += g_new * ti.Vector([rb[1], -rb[0]])
-                        total = bound_total
-                        for j in range(n_free):
-                            total += vort[b, 2, j]
-                            imp += vort[b, 2, j] * ti.Vector([vort[b, 1, j], -vort[b, 0, j]])
-                        out[b, t, OUT_BOUND_GAMMA] = bound_total
-                        out[b, t, OUT_TOTAL_GAMMA] = total
-                        out[b, t, OUT_IMPULSE_X] = imp[0]
-                        out[b, t, OUT_IMPULSE_Z] = imp[1]
-                        # Velocities of every free vortex from free and bound vortices at time t,
-                        # plus a disturbance pair's imposed drift.
-                        for i in range(n_free):
-                            x = vort[b, 0, i]
-                            z = vort[b, 1, i]
-                            v = free_velocity(b, x, z, vort, n_gather)
-                            if i >= wake0:
-                                v += bound_velocity(b, x, z, s_bound, p.bound_floor2)
-                            else:
-                                v += bound_velocity_smoothed(b, x, z, s_bound, vort[b, 3, i])
-                                q = i // 2
-                                drift = ti.Vector(
-                                    [pairs[b, q, PAIR_DRIFT_X], pairs[b, q, PAIR_DRIFT_Z]]
-                                )
-                                if pairs[b, q, PAIR_IMPOSED] != 0.0:
-                                    v = drift
-                                else:
-                                    v += drift
-                            s_vel[b, 0, i] = v[0]
-                            s_vel[b, 1, i] = v[1]
-                        # A pair is cut when it, or its midpoint's path, crosses the offset chord;
-                        # a cut pair fades out linearly over its fade time (0: removed at once).
-                        q1 = r_le - p.cut_offset * n
-                        q2 = q1 + p.chord * e_t
-                        live_pairs = 0
-                        for q in range(n_pairs):
-                            if dact[b, q] != 0:
-                                i0 = 2 * q
-                                i1 = 2 * q + 1
-                                a_old = ti.Vector([vort[b, 0, i0], vort[b, 1, i0]])
-                                b_old = ti.Vector([vort[b, 0, i1], vort[b, 1, i1]])
-                                a_new = a_old + p.dt * ti.Vector([s_vel[b, 0, i0], s_vel[b, 1, i0]])
-                                b_new = b_old + p.dt * ti.Vector([s_vel[b, 0, i1], s_vel[b, 1, i1]])
-                                mid_old = 0.5 * (a_old + b_old)
-                                mid_new = 0.5 * (a_new + b_new)
-                                age = pairs[b, q, PAIR_AGE]
-                                if age >= 0.0:
-                                    age += p.dt
-                                elif pairs[b, q, PAIR_FADE] >= 0.0 and (
-                                    segments_cross(a_new, b_new, q1, q2)
-                                    or segments_cross(mid_old, mid_new, q1, q2)
-                                ):
-                                    # Aged from when the midpoint crossed the chord line within
-                                    # the step, so the fade does not start on the step grid.
-                                    h_old = (mid_old - q1).dot(n)
-                                    h_new = (mid_new - q1).dot(n)
-                                    lam = 1.0
-                                    if h_old != h_new:
-                                        lam = clamp(h_old / (h_old - h_new), 0.0, 1.0)
-                                    age = (1.0 - lam) * p.dt
-                                pairs[b, q, PAIR_AGE] = age
-                                if age >= 0.0:
-                                    fade = pairs[b, q, PAIR_FADE]
-                                    left = 0.0
-                                    if fade > 0.0:
-                                        left = ti.max(0.0, 1.0 - age / fade)
-                                    g_left = left * pairs[b, q, PAIR_GAMMA]
-                                    vort[b, 2, i0] = g_left
-                                    vort[b, 2, i1] = -g_left
-                                    if left <= 0.0:
-                                        dact[b, q] = 0
-                                if dact[b, q] != 0:
-                                    live_pairs += 1
-                        # Wake first (it reads the disturbance vortices' start-of-step positions).
-                        for i in range(wake0, n_free):
-                            x = vort[b, 0, i]
-                            z = vort[b, 1, i]
-                            vx = s_vel[b, 0, i]
-                            vz = s_vel[b, 1, i]
-                            n_sub = 1
-                            v_dist = ti.Vector([0.0, 0.0])
-                            if live_pairs > 0:
-                                v_dist, near2 = disturbance_velocity(
-                                    b, x, z, vort, s_vel, wake0, 0.0
-                                )
-                                step2 = v_dist.norm_sqr() * p.dt * p.dt
-                                ratio = ti.sqrt(step2 / near2) / SUBSTEP_FRACTION
-                                n_sub = ti.min(ti.cast(ti.ceil(ratio), ti.i32), MAX_SUBSTEPS)
-                            if n_sub > 1:
-                                v_rest = ti.Vector([vx, vz]) - v_dist
-                                h = p.dt / n_sub
-                                pos = ti.Vector([x, z])
-                                for ks in range(n_sub):
-                                    v1, _ = disturbance_velocity(
-                                        b, pos[0], pos[1], vort, s_vel, wake0, ks * h
-                                    )
-                                    mid = pos + 0.5 * h * (v_rest + v1)
-                                    v2, _ = disturbance_velocity(
-                                        b, mid[0], mid[1], vort, s_vel, wake0, (ks + 0.5) * h
-                                    )
-                                    pos += h * (v_rest + v2)
-                                vort[b, 0, i] = pos[0]
-                                vort[b, 1, i] = pos[1]
-                            else:
-                                vort[b, 0, i] = x + vx * p.dt
-                                vort[b, 1, i] = z + vz * p.dt
-                        for i in range(ti.min(wake0, n_free)):
-                            vort[b, 0, i] = vort[b, 0, i] + s_vel[b, 0, i] * p.dt
-                            vort[b, 1, i] = vort[b, 1, i] + s_vel[b, 1, i] * p.dt
-                        # Merge the two oldest wake vortices while over N_w,max (the oldest
-                        # slot accumulates); the vacated last slot gets Γ = 0.
-                        while nw > p.max_wake:
-                            j0 = wake0
-                            g0 = vort[b, 2, j0]
-                            g1 = vort[b, 2, j0 + 1]
-                            a0 = 0.5
-                            if ti.static(weighted_merge):
-                                wsum = ti.abs(g0) + ti.abs(g1)
-                                if wsum > 0:
-                                    a0 = ti.abs(g0) / wsum
-                            vort[b, 0, j0] = a0 * vort[b, 0, j0] + (1.0 - a0) * vort[b, 0, j0 + 1]
-                            vort[b, 1, j0] = a0 * vort[b, 1, j0] + (1.0 - a0) * vort[b, 1, j0 + 1]
-                            vort[b, 2, j0] = g0 + g1
-                            last = wake0 + nw - 1
-                            for j in range(j0 + 1, last):
-                                vort[b, 0, j] = vort[b, 0, j + 1]
-                                vort[b, 1, j] = vort[b, 1, j + 1]
-                                vort[b, 2, j] = vort[b, 2, j + 1]
-                            vort[b, 2, last] = 0.0
-                            nw -= 1
-                    else:
-                        f_w = flat_plate_force(g[THETA], v_ref, p.wing_area, p.air_density)
-                    out[b, t, OUT_FX] = f_w[0]
-                    out[b, t, OUT_FZ] = f_w[1]
-                    out[b, t, OUT_MOMENT] = m_w
-                    out[b, t, OUT_ALPHA] = alpha
-                    out[b, t, OUT_SHED] = shed
+                    cmd = 0.0
                     if ti.static(not prescribed):
                         cmd = u[b, t]
                         if ti.static(feedback):  # TVLQR: u_k = ū_k - H_k (x_k - x̄_k)
                             cmd += policy[t, 2 * NX]
                             for j in ti.static(range(NX)):
                                 cmd -= policy[t, NX + j] * (g[j] - policy[t, j])
-                        g = glider_step(g, cmd, f_w, m_w, p, p.dt)
+                    # A disturbance vortex about to meet the wing: the whole step in sub-steps
+                    # (same command), so the encounter is resolved whatever Δt.
+                    n_sub = 1
+                    if ti.static(vpm_wing):
+                        n_sub = encounter_substeps(b, g, vort, dact, pairs, p)
+                    h = p.dt / n_sub
+                    decay = p.decay_factor
+                    if n_sub > 1:
+                        decay = ti.exp(-p.decay_rate * h)
+                    g_start = g
+                    f_sum = ti.Vector([0.0, 0.0])
+                    m_sum = 0.0
+                    alpha_start = 0.0
+                    shed_any = 0
+                    for sub in range(n_sub):
+                        if ti.static(prescribed):
+                            # Between the prescribed samples: carried by their velocities.
+                            g[X] = g_start[X] + sub * h * g_start[XDOT]
+                            g[Z] = g_start[Z] + sub * h * g_start[ZDOT]
+                            g[THETA] = g_start[THETA] + sub * h * g_start[THETADOT]
+                        r_ref, v_ref, _ = _wing_kinematics(g, p.wing_arm)
+                        w = g[THETADOT]
+                        e_t = -ti.Vector([ti.cos(g[THETA]), ti.sin(g[THETA])])
+                        n = plate_normal(g[THETA])
+                        r_le = r_ref - p.ref_s * e_t
+                        alpha = wrap_angle(g[THETA] - ti.atan2(v_ref[1], v_ref[0]))
+                        f_w = ti.Vector([0.0, 0.0])
+                        m_w = 0.0
+                        shed = 0
+                        if ti.static(vpm_wing):
+                            n_free = wake0 + nw
+                            free_total = 0.0
+                            for j in range(n_free):
+                                if j >= wake0:
+                                    vort[b, 2, j] = vort[b, 2, j] * decay
+                                free_total += vort[b, 2, j]
+                            for i in range(nb):
+                                rb = r_le + ((i + 0.5) * p.panel_length) * e_t
+                                s_bound[b, 0, i] = rb[0]
+                                s_bound[b, 1, i] = rb[1]
+                            n_gather = lane_padded(n_free, n_slots)
+                            # No-through-flow at each collocation point, ṽ = v_free - v_plate.
+                            v_le = ti.Vector([0.0, 0.0])
+                            v_te = ti.Vector([0.0, 0.0])
+                            for i in range(nb + 1):
+                                r = r_le + (i * p.panel_length) * e_t
+                                v = free_velocity(b, r[0], r[1], vort, n_gather)
+                                v -= v_ref + w * ti.Vector([-(r - r_ref)[1], (r - r_ref)[0]])
+                                s_sys[b, 0, i] = -v.dot(n)
+                                if i == 0:
+                                    v_le = v
+                                if i == nb:
+                                    v_te = v
+                            s_sys[b, 0, nb + 1] = -free_total
+                            base_lev = r_le + p.lev_s * e_t
+                            base_tev = r_le + p.tev_s * e_t
+                            pos_lev = base_lev
+                            pos_tev = base_tev
+                            if ti.static(convective_shed):
+                                frac_dt = p.shed_fraction * h
+                                tev_s = p.chord + clamp(
+                                    frac_dt * v_te.norm(), p.shed_floor, p.shed_cap
+                                )
+                                # The LEV leaves along the flow past the LE (the shear layer over
+                                # the suction side), turned off the chord to at least the angle
+                                # asin(lev_clearance): a vortex lying over the plate near it would
+                                # mimic the bound vortices below and make the system singular.
+                                lev_d = clamp(frac_dt * v_le.norm(), p.shed_floor, p.shed_cap)
+                                dirv = v_le / ti.max(v_le.norm(), 1e-12)
+                                h_n = dirv.dot(n)
+                                if ti.abs(h_n) < p.lev_clearance:
+                                    side = 1.0 if h_n >= 0 else -1.0
+                                    tang = dirv - h_n * n
+                                    tang = tang / ti.max(tang.norm(), 1e-12)
+                                    cos_min = ti.sqrt(1.0 - p.lev_clearance**2)
+                                    dirv = cos_min * tang + side * p.lev_clearance * n
+                                off = lev_d * dirv
+                                pos_lev = r_le + off
+                                pos_tev = r_le + tev_s * e_t
+                            mode = ATTACHED
+                            if ti.static(not suction_lev):
+                                if ti.abs(alpha) > p.alpha_crit:
+                                    shed = 1
+                                    mode = SEPARATED
+                            moved = 0
+                            # One call site (a second inlined copy slows the whole step): the
+                            # attached solve, then, with the LE suction over its critical value,
+                            # the solve that sheds the LEV holding it there.
+                            for attempt in range(2):
+                                moved = solve_surface(
+                                    b,
+                                    mode,
+                                    kinv,
+                                    base_wash,
+                                    s_sys,
+                                    r_le,
+                                    e_t,
+                                    n,
+                                    pos_lev,
+                                    pos_tev,
+                                    base_lev,
+                                    base_tev,
+                                    p,
+                                    convective_shed,
+                                )
+                                again = 0
+                                if ti.static(suction_lev):
+                                    g1 = s_sys[b, 1, 0]
+                                    g_crit = p.lesp_crit * v_ref.norm() * p.panel_length
+                                    if attempt == 0 and ti.abs(g1) > g_crit:
+                                        again = 1
+                                        shed = 1
+                                        mode = SUCTION
+                                        s_sys[b, 0, 0] = g_crit if g1 > 0 else -g_crit
+                                if again == 0:
+                                    break
+                            if moved == 0:
+                                pos_lev = base_lev
+                                pos_tev = base_tev
+                            g_lev = s_sys[b, 1, nb]
+                            # Shed vortices join the wake now: they are part of the flow at time t.
+                            if shed != 0:
+                                vort[b, 0, n_free] = pos_lev[0]
+                                vort[b, 1, n_free] = pos_lev[1]
+                                vort[b, 2, n_free] = g_lev
+                                n_free += 1
+                            vort[b, 0, n_free] = pos_tev[0]
+                            vort[b, 1, n_free] = pos_tev[1]
+                            vort[b, 2, n_free] = s_sys[b, 1, nb + 1]
+                            n_free += 1
+                            nw = n_free - wake0
+                            n_gather = lane_padded(n_free, n_slots)
+                            # Unsteady Bernoulli:
+                            # Δp_i = ρ[Γ_i/l_b ṽ·e_t + ∂/∂t Σ_{j≤i}Γ_j + Γ_LEV/Δt].
+                            cum = 0.0
+                            imp = ti.Vector([0.0, 0.0])
+                            bound_total = 0.0
+                            for i in range(nb):
+                                rb = ti.Vector([s_bound[b, 0, i], s_bound[b, 1, i]])
+                                v = free_velocity(b, rb[0], rb[1], vort, n_gather)
+                                v -= v_ref + w * ti.Vector([-(rb - r_ref)[1], (rb - r_ref)[0]])
+                                g_new = s_sys[b, 1, i]
+                                cum += g_new - gb[b, i]
+                                dp = p.air_density * (
+                                    g_new / p.panel_length * v.dot(e_t) + (cum + g_lev) / h
+                                )
+                                f = p.panel_length * p.span * dp
+                                f_w += f * n
+                                m_w -= f * (
+                                    (i + 0.5) * p.panel_length - p.ref_s
+                                )  # nose-up positive
+                                gb[b, i] = g_new
+                                s_bound[b, 2, i] = g_new
+                                bound_total += g_new
+                                imp += g_new * ti.Vector([rb[1], -rb[0]])
+                            total = bound_total
+                            for j in range(n_free):
+                                total += vort[b, 2, j]
+                                imp += vort[b, 2, j] * ti.Vector([vort[b, 1, j], -vort[b, 0, j]])
+                            out[b, t, OUT_BOUND_GAMMA] = bound_total
+                            out[b, t, OUT_TOTAL_GAMMA] = total
+                            out[b, t, OUT_IMPULSE_X] = imp[0]
+                            out[b, t, OUT_IMPULSE_Z] = imp[1]
+                            # Velocities of every free vortex from free and bound vortices at t,
+                            # plus a disturbance pair's imposed drift.
+                            for i in range(n_free):
+                                x = vort[b, 0, i]
+                                z = vort[b, 1, i]
+                                v = free_velocity(b, x, z, vort, n_gather)
+                                if i >= wake0:
+                                    v += bound_velocity(b, x, z, s_bound, p.bound_floor2)
+                                else:
+                                    v += bound_velocity_smoothed(b, x, z, s_bound, vort[b, 3, i])
+                                    q = i // 2
+                                    drift = ti.Vector(
+                                        [pairs[b, q, PAIR_DRIFT_X], pairs[b, q, PAIR_DRIFT_Z]]
+                                    )
+                                    if pairs[b, q, PAIR_IMPOSED] != 0.0:
+                                        v = drift
+                                    else:
+                                        v += drift
+                                s_vel[b, 0, i] = v[0]
+                                s_vel[b, 1, i] = v[1]
+                            # A pair is cut when it, or its midpoint's path, crosses the offset
+                            # chord;
+                            # a cut pair fades out linearly over its fade time (0: removed at once).
+                            q1 = r_le - p.cut_offset * n
+                            q2 = q1 + p.chord * e_t
+                            live_pairs = 0
+                            for q in range(n_pairs):
+                                if dact[b, q] != 0:
+                                    i0 = 2 * q
+                                    i1 = 2 * q + 1
+                                    a_old = ti.Vector([vort[b, 0, i0], vort[b, 1, i0]])
+                                    b_old = ti.Vector([vort[b, 0, i1], vort[b, 1, i1]])
+                                    a_new = a_old + h * ti.Vector(
+                                        [s_vel[b, 0, i0], s_vel[b, 1, i0]]
+                                    )
+                                    b_new = b_old + h * ti.Vector(
+                                        [s_vel[b, 0, i1], s_vel[b, 1, i1]]
+                                    )
+                                    mid_old = 0.5 * (a_old + b_old)
+                                    mid_new = 0.5 * (a_new + b_new)
+                                    age = pairs[b, q, PAIR_AGE]
+                                    if age >= 0.0:
+                                        age += h
+                                    elif pairs[b, q, PAIR_FADE] >= 0.0 and (
+                                        segments_cross(a_new, b_new, q1, q2)
+                                        or segments_cross(mid_old, mid_new, q1, q2)
+                                    ):
+                                        # Aged from when the midpoint crossed the chord line within
+                                        # the step, so the fade does not start on the step grid.
+                                        h_old = (mid_old - q1).dot(n)
+                                        h_new = (mid_new - q1).dot(n)
+                                        lam = 1.0
+                                        if h_old != h_new:
+                                            lam = clamp(h_old / (h_old - h_new), 0.0, 1.0)
+                                        age = (1.0 - lam) * h
+                                    pairs[b, q, PAIR_AGE] = age
+                                    if age >= 0.0:
+                                        fade = pairs[b, q, PAIR_FADE]
+                                        left = 0.0
+                                        if fade > 0.0:
+                                            left = ti.max(0.0, 1.0 - age / fade)
+                                        g_left = left * pairs[b, q, PAIR_GAMMA]
+                                        vort[b, 2, i0] = g_left
+                                        vort[b, 2, i1] = -g_left
+                                        if left <= 0.0:
+                                            dact[b, q] = 0
+                                    if dact[b, q] != 0:
+                                        live_pairs += 1
+                            # Wake first (it reads the disturbance vortices' start positions).
+                            for i in range(wake0, n_free):
+                                x = vort[b, 0, i]
+                                z = vort[b, 1, i]
+                                vx = s_vel[b, 0, i]
+                                vz = s_vel[b, 1, i]
+                                n_wsub = 1
+                                v_dist = ti.Vector([0.0, 0.0])
+                                if live_pairs > 0:
+                                    v_dist, near2 = disturbance_velocity(
+                                        b, x, z, vort, s_vel, wake0, 0.0
+                                    )
+                                    step2 = v_dist.norm_sqr() * h * h
+                                    ratio = ti.sqrt(step2 / near2) / SUBSTEP_FRACTION
+                                    n_wsub = ti.min(ti.cast(ti.ceil(ratio), ti.i32), MAX_SUBSTEPS)
+                                if n_wsub > 1:
+                                    v_rest = ti.Vector([vx, vz]) - v_dist
+                                    hs = h / n_wsub
+                                    pos = ti.Vector([x, z])
+                                    for ks in range(n_wsub):
+                                        v1, _ = disturbance_velocity(
+                                            b, pos[0], pos[1], vort, s_vel, wake0, ks * hs
+                                        )
+                                        mid = pos + 0.5 * hs * (v_rest + v1)
+                                        v2, _ = disturbance_velocity(
+                                            b, mid[0], mid[1], vort, s_vel, wake0, (ks + 0.5) * hs
+                                        )
+                                        pos += hs * (v_rest + v2)
+                                    vort[b, 0, i] = pos[0]
+                                    vort[b, 1, i] = pos[1]
+                                else:
+                                    vort[b, 0, i] = x + vx * h
+                                    vort[b, 1, i] = z + vz * h
+                            for i in range(ti.min(wake0, n_free)):
+                                vort[b, 0, i] = vort[b, 0, i] + s_vel[b, 0, i] * h
+                                vort[b, 1, i] = vort[b, 1, i] + s_vel[b, 1, i] * h
+                            # Merge the two oldest wake vortices while over N_w,max (the oldest
+                            # slot accumulates); the vacated last slot gets Γ = 0.
+                            while nw > p.max_wake:
+                                j0 = wake0
+                                g0 = vort[b, 2, j0]
+                                g1 = vort[b, 2, j0 + 1]
+                                a0 = 0.5
+                                if ti.static(weighted_merge):
+                                    wsum = ti.abs(g0) + ti.abs(g1)
+                                    if wsum > 0:
+                                        a0 = ti.abs(g0) / wsum
+                                vort[b, 0, j0] = (
+                                    a0 * vort[b, 0, j0] + (1.0 - a0) * vort[b, 0, j0 + 1]
+                                )
+                                vort[b, 1, j0] = (
+                                    a0 * vort[b, 1, j0] + (1.0 - a0) * vort[b, 1, j0 + 1]
+                                )
+                                vort[b, 2, j0] = g0 + g1
+                                last = wake0 + nw - 1
+                                for j in range(j0 + 1, last):
+                                    vort[b, 0, j] = vort[b, 0, j + 1]
+                                    vort[b, 1, j] = vort[b, 1, j + 1]
+                                    vort[b, 2, j] = vort[b, 2, j + 1]
+                                vort[b, 2, last] = 0.0
+                                nw -= 1
+                        else:
+                            f_w = flat_plate_force(g[THETA], v_ref, p.wing_area, p.air_density)
+                        f_sum += f_w
+                        m_sum += m_w
+                        shed_any = ti.max(shed_any, shed)
+                        if sub == 0:
+                            alpha_start = alpha
+                        if ti.static(not prescribed):
+                            g = glider_step(g, cmd, f_w, m_w, p, h)
+                    if ti.static(prescribed):
+                        g = g_start
+                    # Loads averaged over the step's sub-steps: their impulse is the step's.
+                    out[b, t, OUT_FX] = f_sum[0] / n_sub
+                    out[b, t, OUT_FZ] = f_sum[1] / n_sub
+                    out[b, t, OUT_MOMENT] = m_sum / n_sub
+                    out[b, t, OUT_ALPHA] = alpha_start
+                    out[b, t, OUT_SHED] = shed_any
                     if ti.static(record):
                         snap_flags[b, t, 0] = nw
                         for q in range(n_pairs):
