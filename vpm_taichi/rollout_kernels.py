@@ -156,8 +156,6 @@ def solve_surface(
     n,
     pos_lev,
     pos_tev,
-    base_lev,
-    base_tev,
     p,
     convective: ti.template(),
 ):
@@ -498,8 +496,6 @@ def _build(fp):
                                     n,
                                     pos_lev,
                                     pos_tev,
-                                    base_lev,
-                                    base_tev,
                                     p,
                                     convective_shed,
                                 )
