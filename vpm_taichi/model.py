@@ -1,20 +1,22 @@
 """The 2D vortex particle model of a flat-plate wing (paper §III-A): parameters, plate layout,
-the constant influence matrix and the per-pair Biot–Savart kernels.
+the influence matrices, the per-pair Biot–Savart kernels, and the planar ring.
 
 Layout along the chord, measured from the leading edge (LE) along e_t (LE → TE):
 N_c = N_b + 1 collocation points at s_i = i·c/N_b, N_b bound vortices at the midpoints
-s_j = (j + ½)·c/N_b, the LEV shed at s = -δ and the TEV at s = c + δ. The plate is rigid and
-the shed positions fixed in the body frame, so the influence matrix 𝒦 (paper Eq. system) is
-constant: it is inverted once per shedding mode on the host (float64), never per step.
+s_j = (j + ½)·c/N_b, and the reference positions of the shed vortices, the LEV at s = -δ and
+the TEV at s = c + δ. The plate is rigid, so with the shed vortices there the influence matrix
+𝒦₀ (paper Eq. system) is constant: it is inverted once per shedding mode on the host
+(float64), never per step.
 
-Where the shed vortices go (`VPMParams.shed_offset`): the paper sheds at fixed offsets ±δ along
-e_t, which keeps 𝒦 constant but does not converge in Δt: the vortex shed in one step stands
-for a sheet as long as the flow's travel past the edge over the step, 0.47 c at the planner's
-7 m/s and 10 ms, not 0.02 c. The default "convective" rule puts it at a fraction (0.25, Katz &
-Plotkin's 0.2–0.3) of that travel, Δt·ṽ_edge, downstream of the edge, per instance and per
-step, for the TEV and the LEV; the kernel then corrects the constant inverse built with the
-fixed offsets by a rank-2 (Woodbury) update of the two moved columns (`rollout_kernels`).
-Measured against Wagner at U·Δt/c = 0.47 this takes the error at s = 2 from −34% to a few %.
+Where the shed vortices go (`VPMParams.shed_offset`): the paper sheds at those fixed offsets,
+which does not converge in Δt: the vortex shed in one step stands for a sheet as long as the
+flow's travel past the edge over the step, 0.47 c at the planner's 7 m/s and 10 ms, not
+0.02 c. The default "convective" rule puts it at a fraction (0.25, Katz & Plotkin's 0.2–0.3)
+of that travel, Δt·|ṽ_edge|, per instance and per step: the TEV on the chord's extension, the
+LEV along the flow past the LE, turned at least `lev_min_angle` off the chord line. The kernel
+corrects the constant inverse for the two moved columns by a rank-2 (Woodbury) update
+(`rollout_kernels.solve_surface`). Against Wagner at U·Δt/c = 0.47 this takes the error at
+s = 2 from −34% to +3%.
 
 When the LE sheds (`VPMParams.lev_criterion`): the paper sheds the full LEV while |α| > α_crit
 and none below. That on/off switch chatters about α_crit and the chatter depends on Δt (the
@@ -26,9 +28,9 @@ strength Γ_b1,crit = LESP_crit·|v_w|·l_b, and above it the LEV is just strong
 keeps its meaning, and the shed LEV grows continuously from zero.
 
 Unknowns are ordered [Γ_b1 … Γ_bNb, Γ_LEV, Γ_TEV], right-hand sides [c_1 … c_Nc, Kelvin].
-Below α_crit the LEV unknown and the LE no-through-flow row are dropped (attached flow,
-leading-edge singularity allowed); the padded inverse then has a zero LEV row and a zero
-LE column, so the kernel applies either mode with the same mat-vec.
+Attached, the LEV unknown and the LE no-through-flow row are dropped (leading-edge
+singularity allowed); the padded inverse then has a zero LEV row and a zero LE column, so the
+kernel applies every mode with the same mat-vec. In SUCTION mode row 0 prescribes Γ_b1.
 """
 
 from __future__ import annotations
