@@ -7,6 +7,19 @@ vortex state forward over the planning latency with the current closed-loop poli
 warm-start MPPI from the previous mean, build the new policy and hand it back. A reply that
 arrives after the step it was planned from is late: the old policy stays and it is logged.
 
+One clock: model step k (which starts at k·Δt) is driven by the estimate at k·Δt, linearly
+interpolated between the mocap frames around it, and a replan request carries the vortex
+state and the glider estimate at the same instant (the model's step).
+
+The actuation delay (`link_latency_s`, d = latency/Δt steps) is part of the plant: a command
+sent at step k moves the elevator at step k + d. The planner rolls out the commands already
+sent first (the request's `committed` rates), projects the rest of the latency with the
+current policy, and plans the inputs after the d rates in flight at its start step
+(`PerchPlanner.plan(prefix=…)`). The TVLQR acts through an exact predictor (equivalent to
+TVLQR on the delay-augmented state for a pure input delay): the state at k + d is predicted
+from the estimate at k with the fitted A_j, B_j and the commands in flight, and the command
+sent now is ū_{k+d} − H_{k+d} (x̂_{k+d|k} − x̄_{k+d}).
+
 Taichi kernels hold the GIL for their whole run, so in real time the planner is its own
 process (`PlannerProcess`), exchanging requests and replies through a pipe; with `--fast`
 the same `replan` runs in lock-step, its reply taking effect after the modeled latency.
@@ -23,8 +36,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .model import Ring
-from .perching import PerchPlanner, Plan
-from .planner import shift
+from .perching import PerchPlanner, Plan, delay_steps, position_error
+from .planner import shift, terminal_cost
+from .policy import applied_rates
 from .rollout import BatchState, FeedbackLaw, Simulator
 
 
@@ -62,6 +76,8 @@ class ReplanRequest:
     vortex: BatchState  # the controller's vortex model (batch 1)
     law: FeedbackLaw  # the current policy from `step` on
     mean: np.ndarray  # MPPI warm start from `step` on
+    committed: np.ndarray = field(default_factory=lambda: np.zeros(0))  # rates sent, from `step`
+    delay: int = 0  # d: the actuation delay [steps]
 
 
 @dataclass
@@ -72,6 +88,23 @@ class ReplanReply:
     projected: np.ndarray  # (L+1, 7) the projection over the latency
     mean: np.ndarray  # optimized MPPI mean from start_step on
     compute_s: float
+    cost: float = math.nan  # J of the nominal
+    predicted_error: float = math.nan  # the nominal's final distance to the perch [m]
+
+
+def _project(sim: Simulator, state: BatchState, req: ReplanRequest, n0: int, n1: int):
+    """Advance `state` over steps [n0, n1) after the request's step: the committed rates
+    first (already sent), then the current closed-loop policy. Returns the trajectory."""
+    c = len(req.committed)
+    a = min(max(c, n0), n1)
+    parts = []
+    if a > n0:
+        parts.append(sim.rollout(state, req.committed[None, n0:a]).traj[0])
+    if n1 > a:
+        parts.append(sim.rollout(state, np.zeros((1, n1 - a)), feedback=req.law.shifted(a)).traj[0])
+    if not parts:
+        return state.glider.astype(float).copy()
+    return np.concatenate([parts[0]] + [p[1:] for p in parts[1:]])
 
 
 def replan(
@@ -82,14 +115,29 @@ def replan(
     start = req.start_step
     latency_steps = start - req.step
     remaining = req.horizon_end - start
-    if remaining < min_steps:
+    if remaining < min_steps + req.delay:
         return None
     state = req.vortex.tile(1)
     state.glider[:] = req.glider
-    projected = planner.sim.rollout(state, np.zeros((1, latency_steps)), feedback=req.law).traj[0]
+    projected = _project(planner.sim, state, req, 0, latency_steps)
+    prefix = None
+    if req.delay > 0:  # the rates that will be in flight at the start step
+        ahead = state.copy()
+        tail = _project(planner.sim, ahead, req, latency_steps, latency_steps + req.delay)
+        prefix = applied_rates(tail, planner.sim.dt)
     mean = shift(req.mean, latency_steps, remaining)
-    plan = planner.plan(state, mean, iterations=iterations)
-    return ReplanReply(req.id, start, plan, projected, plan.mppi.mean, time.perf_counter() - t0)
+    plan = planner.plan(state, mean, iterations=iterations, prefix=prefix)
+    xf = plan.x_nominal[-1]
+    return ReplanReply(
+        req.id,
+        start,
+        plan,
+        projected,
+        plan.warm_start,
+        time.perf_counter() - t0,
+        float(terminal_cost(xf, planner.target, planner.weights)),
+        float(position_error(plan.x_nominal, planner.target)),
+    )
 
 
 @dataclass
@@ -111,6 +159,10 @@ class ReplanLog:
     skipped: str | None = None
     nominal: np.ndarray | None = None
     projected: np.ndarray | None = None
+    event: str | None = None  # what started it off the 10 Hz grid ("ring")
+    cost: float | None = None  # J of the reply's nominal
+    predicted_error: float | None = None  # its final distance to the perch [m]
+    accepted: bool = False
 
 
 class NMPC:
@@ -127,59 +179,168 @@ class NMPC:
     ) -> None:
         self.model, self.config, self.horizon = model, config, horizon
         self.dt = model.dt
+        self.delay = delay_steps(config.link_latency_s, self.dt)  # d
         self.vortex = model.initial_state(x0)
         self.model_step = 0
         self.u_limit = u_limit
         self.policy = ActivePolicy(0, plan, plan.feedback_law())
-        self.mean = plan.u_nominal.copy()
+        self.policies = [self.policy]  # by start step: the one covering a step acts there
+        self.mean = (plan.warm_start if plan.warm_start is not None else plan.u_nominal).copy()
         self.mean_start = 0
         self.replans: list[ReplanLog] = []
+        self.frames: list[tuple[float, np.ndarray]] = []  # (t, x̂) of recent frames
+        self.sent: list[tuple[float, float]] = [(-math.inf, 0.0)]  # (t, φ̇ commanded)
+
+    # -- one clock ------------------------------------------------------------------------
+    def estimate_at(self, tau: float) -> np.ndarray:
+        """x̂ at time τ: linear between the frames around it (held before the first and
+        extrapolated at the last frame's rates after the last)."""
+        fr = self.frames
+        if tau <= fr[0][0]:
+            return fr[0][1].copy()
+        for (ta, xa), (tb, xb) in zip(fr[:-1], fr[1:], strict=True):
+            if tau <= tb:
+                w = (tau - ta) / (tb - ta) if tb > ta else 1.0
+                return xa + w * (xb - xa)
+        t1, x1 = fr[-1]
+        out = x1.copy()
+        out[:3] += (tau - t1) * x1[4:]  # x, z, θ move with ẋ, ż, θ̇
+        return out
 
     def observe(self, t: float, x_hat: np.ndarray) -> bool:
-        """Step the vortex model with the observed motion up to time t; True if it stepped."""
+        """Step the vortex model up to time t, step k with the estimate at k·Δt; True if it
+        stepped."""
+        if not self.frames or t > self.frames[-1][0]:
+            self.frames.append((t, np.asarray(x_hat, float).copy()))
         stepped = False
         while (self.model_step + 1) * self.dt <= t + 1e-9 and self.model_step < self.horizon:
-            self.model.rollout(self.vortex, kinematics=x_hat[None, None, :])
+            x_k = self.estimate_at(self.model_step * self.dt)
+            self.model.rollout(self.vortex, kinematics=x_k[None, None, :])
             self.model_step += 1
             stepped = True
+        keep = self.model_step * self.dt - 2 * self.dt  # the frames a later step may need
+        while len(self.frames) > 2 and self.frames[1][0] <= keep:
+            self.frames.pop(0)
         return stepped
 
+    # -- the delayed plant ----------------------------------------------------------------
+    def _covering(self, step: int) -> ActivePolicy | None:
+        """The newest policy whose start step is at or before `step`."""
+        for pol in reversed(self.policies):
+            if pol.start_step <= step:
+                return pol
+        return None
+
+    def actuated_rate(self, step: int) -> float:
+        """φ̇ acting over model step `step`: the command sent d steps earlier (at the step's
+        middle minus the link latency)."""
+        tau = (step + 0.5) * self.dt - self.config.link_latency_s
+        u = 0.0
+        for ts, us in reversed(self.sent):
+            if ts <= tau + 1e-9:
+                u = us
+                break
+        return u
+
+    def predict(self, t: float, x_hat: np.ndarray) -> tuple[int, np.ndarray]:
+        """(k + d, x̂_{k+d|k}): the state when a command sent now acts, from the estimate at
+        t (step k) through each step's fitted A_j, B_j with the rates in flight."""
+        k = int(t / self.dt + 1e-9)
+        x = np.asarray(x_hat, float).copy()
+        for j in range(k, k + self.delay):
+            pol = self._covering(j)
+            row = j - pol.start_step if pol is not None else -1
+            plan = pol.plan if pol is not None else None
+            if plan is None or plan.A is None or not 0 <= row < len(plan.u_nominal):
+                x = self._coast(x, self.actuated_rate(j))
+                continue
+            xn, un = plan.x_nominal, plan.u_nominal
+            du = self.actuated_rate(j) - un[row]
+            x = xn[row + 1] + plan.A[row] @ (x - xn[row]) + plan.B[row, :, 0] * du
+        return k + self.delay, x
+
+    def _coast(self, x: np.ndarray, u: float) -> np.ndarray:
+        """Outside any fitted model: kinematics only (positions with their rates, φ with u)."""
+        out = x.copy()
+        out[:3] += self.dt * x[4:]
+        out[3] += self.dt * u
+        return out
+
     def command(self, t: float, x_hat: np.ndarray) -> float:
-        """u = ū_k − H_k (x̂ − x̄_k) of the active policy at the step of time t [rad/s]."""
-        row = int(t / self.dt + 1e-9) - self.policy.start_step
-        law = self.policy.law
+        """u = ū_j − H_j (x̂_{j|k} − x̄_j), j = k + d the step it acts at [rad/s]."""
+        j, x = self.predict(t, x_hat)
+        pol = self._covering(j)
+        if pol is None:
+            return 0.0
+        row = j - pol.start_step
+        law = pol.law
         if not 0 <= row < len(law.u_ref):
             return 0.0
-        u = law.u_ref[row] - law.gains[row] @ (x_hat - law.x_ref[row])
+        u = law.u_ref[row] - law.gains[row] @ (x - law.x_ref[row])
         return float(np.clip(u, -self.u_limit, self.u_limit))
 
-    def request(self, t: float, x_hat: np.ndarray, req_id: int) -> ReplanRequest:
+    def record_sent(self, t: float, rate: float) -> None:
+        """The elevator rate the command sent at t makes the servo follow (after clipping)."""
+        self.sent.append((t, rate))
+        if len(self.sent) > 64:
+            del self.sent[1:-48]
+
+    def request(
+        self, t: float, x_hat: np.ndarray, req_id: int, event: str | None = None
+    ) -> ReplanRequest:
+        """A replan from the model's step: its vortex state and the estimate at its time."""
         step = self.model_step
         start = max(math.ceil((t + self.config.planning_latency_s) / self.dt - 1e-9), step + 1)
+        d = self.delay
         row = max(step - self.policy.start_step, 0)
         law = self.policy.law.shifted(min(row, len(self.policy.law.u_ref)))
-        if len(law.u_ref) < start - step:  # hold the last row past the plan's end
-            pad = start - step - len(law.u_ref)
+        need = start - step + d
+        if len(law.u_ref) < need:  # hold the last row past the plan's end
+            pad = need - len(law.u_ref)
             law = FeedbackLaw(
                 np.vstack([law.x_ref, np.repeat(self.policy.law.x_ref[-1:], pad, 0)]),
                 np.vstack([law.gains, np.zeros((pad, law.gains.shape[1]))]),
                 np.concatenate([law.u_ref, np.zeros(pad)]),
             )
+        # rates already sent act over the steps whose (middle − latency) is before now
+        committed = []
+        j = step
+        while (j + 0.5) * self.dt - self.config.link_latency_s <= t + 1e-9 and d > 0:
+            committed.append(self.actuated_rate(j))
+            j += 1
         mean = shift(self.mean, step - self.mean_start, self.horizon - step)
-        self.replans.append(ReplanLog(req_id, t, start))
+        self.replans.append(ReplanLog(req_id, t, start, event=event))
         return ReplanRequest(
-            req_id, t, step, start, self.horizon, x_hat.copy(), self.vortex.copy(), law, mean
+            req_id,
+            t,
+            step,
+            start,
+            self.horizon,
+            self.estimate_at(step * self.dt),
+            self.vortex.copy(),
+            law,
+            mean,
+            np.asarray(committed, float),
+            d,
         )
+
+    def supersede(self, req_id: int, t: float) -> None:
+        """A replan in flight when the ring arrived: its reply will be dropped."""
+        log = next(r for r in self.replans if r.id == req_id)
+        log.t_reply, log.skipped = t, "superseded by the ring"
 
     def accept(self, reply: ReplanReply | None, t: float, req_id: int) -> bool:
         """Switch to the reply's policy unless it is late (after its start step)."""
         log = next(r for r in self.replans if r.id == req_id)
+        if log.skipped is not None:  # superseded
+            return False
         log.t_reply = t
         if reply is None:
             log.skipped = "too few steps left"
             return False
         log.compute_s = reply.compute_s
         log.nominal, log.projected = reply.plan.x_nominal, reply.projected
+        log.cost, log.predicted_error = reply.cost, reply.predicted_error
         if not plan_is_finite(reply.plan):  # a diverged rollout must never reach the servo
             log.skipped = "plan not finite"
             return False
@@ -189,7 +350,10 @@ class NMPC:
         self.policy = ActivePolicy(
             reply.start_step, reply.plan, reply.plan.feedback_law(), reply.id
         )
+        self.policies = [p for p in self.policies if p.start_step < reply.start_step][-2:]
+        self.policies.append(self.policy)
         self.mean, self.mean_start = reply.mean, reply.start_step
+        log.accepted = True
         return True
 
     def inject_ring(self, ring: Ring) -> None:

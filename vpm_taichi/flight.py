@@ -150,12 +150,20 @@ def controller_config(m: Mission) -> ControllerConfig:
 
 
 def offline_plan(m: Mission, planner: perching.PerchPlanner) -> perching.Plan:
-    """The pre-launch plan from the nominal launch state, undisturbed (the ring is unknown)."""
+    """The pre-launch plan from the nominal launch state, undisturbed (the ring is unknown).
+    The elevator holds its launch angle over the first d steps (the link latency): no
+    command sent at launch acts before then."""
     sim = planner.sim
     x0 = np.asarray(m.simulation.initial_state, float)
     n = m.planner.horizon_steps
     mean0 = scenarios.elevator_rates(m.simulation.elevator_rate_schedule, n, sim.dt)
-    return planner.plan(sim.initial_state(x0), mean0, iterations=m.planner.offline_iterations)
+    d = perching.delay_steps(m.controller.link_latency_s, sim.dt)
+    return planner.plan(
+        sim.initial_state(x0),
+        mean0,
+        iterations=m.planner.offline_iterations,
+        prefix=np.zeros(d) if d > 0 else None,
+    )
 
 
 def fly(
@@ -296,7 +304,9 @@ class _Flight:
         self.next_replan, self.next_pressure = 1.0 / cfg.replan_hz, 0.0
         self.pending: list = []  # fast mode: (time it takes effect, request id, reply)
         self.req_id = 0
+        self.superseded: set[int] = set()  # real time: requests whose replies are dropped
         self.oracle_done = False
+        self.event: str | None = None  # the ring entered the model: replan at once
         self.t_prev: float | None = None  # the previous frame's time (elevator integration)
 
     def run(self, on_armed=None) -> None:
@@ -380,7 +390,7 @@ class _Flight:
                 log.trigger_t = t
                 if self.condition == "compensated" and d is not None:
                     self.nmpc.inject_ring(d.detected_ring())
-                    log.injected_t = t
+                    log.injected_t, self.event = t, "ring"
         if (
             self.condition == ORACLE
             and world.ring is not None
@@ -388,21 +398,35 @@ class _Flight:
             and not self.oracle_done
         ):
             self.nmpc.inject_ring(world.ring.ring)
-            self.oracle_done, log.injected_t = True, t
+            self.oracle_done, log.injected_t, self.event = True, t, "ring"
 
     def replan(self, t: float, x_hat: np.ndarray) -> None:
-        """Request a replan at 10 Hz; take the replies that are due."""
+        """Request a replan at 10 Hz, or at once when the ring entered the model (an event
+        pre-empts the grid, and a replan in flight that does not know the ring is
+        superseded); take the replies that are due."""
         nmpc, c = self.nmpc, self.m.controller
-        if t >= self.next_replan:
-            self.next_replan += 1.0 / self.cfg.replan_hz
+        event = self.event
+        if event is not None:
+            if self.fast:
+                for item in self.pending:
+                    nmpc.supersede(item[1], t)
+                self.pending.clear()
+            elif self.proc.busy is not None and self.proc.busy not in self.superseded:
+                self.superseded.add(self.proc.busy)
+                nmpc.supersede(self.proc.busy, t)
+        if t >= self.next_replan or event is not None:
             if self.fast:
                 self.req_id += 1
-                req = nmpc.request(t, x_hat, self.req_id)
+                req = nmpc.request(t, x_hat, self.req_id, event)
                 reply = replan(self.planner, req, c.replan_iterations, self.cfg.min_replan_steps)
                 self.pending.append((t + self.cfg.planning_latency_s, self.req_id, reply))
+                self._sent_request(t)
             elif self.proc.busy is None:
                 self.req_id += 1
-                self.proc.submit(nmpc.request(t, x_hat, self.req_id))
+                self.proc.submit(nmpc.request(t, x_hat, self.req_id, event))
+                self._sent_request(t)
+            elif event is None:  # busy on the grid: this slot is skipped
+                self.next_replan += 1.0 / self.cfg.replan_hz
         if self.fast:
             for item in [p for p in self.pending if p[0] <= t + 1e-9]:
                 self.pending.remove(item)
@@ -410,6 +434,14 @@ class _Flight:
         elif self.proc is not None:
             for rid, reply in self.proc.poll():
                 nmpc.accept(reply, t, rid)
+
+    def _sent_request(self, t: float) -> None:
+        """A request went out: the event is served and the 10 Hz grid restarts from now."""
+        if self.event is not None:
+            self.next_replan = t + 1.0 / self.cfg.replan_hz
+            self.event = None
+        else:
+            self.next_replan += 1.0 / self.cfg.replan_hz
 
     def command(self, t: float, x_hat: np.ndarray) -> bool:
         """Integrate u = φ̇ into the elevator angle sent to the relay; record the frame.
@@ -424,7 +456,10 @@ class _Flight:
         dt = self.frame_dt if self.t_prev is None else t - self.t_prev
         dt = min(max(dt, 0.0), max(self.frame_dt, self.cfg.stale_mocap_s))
         self.t_prev = t
+        phi_old = self.phi_cmd
         self.phi_cmd = float(np.clip(self.phi_cmd + u * dt, g.elevator_min, g.elevator_max))
+        # what the servo will follow, d steps later (the controller's delay predictor)
+        self.nmpc.record_sent(t, (self.phi_cmd - phi_old) / dt if dt > 0 else 0.0)
         self.link.send_elevator(self.phi_cmd)
         self.est.command(t, self.phi_cmd)
         if self.world is not None:

@@ -279,8 +279,15 @@ class HardwareSection(_Strict):
 
 
 class SitlSection(_Strict):
-    """The simulated world of `backend: sim`."""
+    """The simulated world of `backend: sim`.
 
+    `ideal: true` is a regression diagnostic, not a world to report: every imperfection this
+    section does not set explicitly is switched off (no launch variation, mocap noise or
+    latency, link latency, operator jitter or pressure noise; the truth at the model's
+    `simulation.dt`), and the controller's `link_latency_s` and `mocap_latency_s`, unless
+    given, follow the world's. Set one key beside it to switch that imperfection on alone."""
+
+    ideal: bool = False
     truth_dt: Annotated[float, Field(gt=0, le=0.1)] = 0.005
     launch_std: Weights7 = (0.02, 0.02, 0.02, 0.0, 0.15, 0.1, 0.1)
     mocap_noise_m: Annotated[float, Field(ge=0)] = 5e-4
@@ -306,6 +313,38 @@ class Mission(_Strict):
     controller: ControllerSection = ControllerSection()
     hardware: HardwareSection = HardwareSection()
     sitl: SitlSection = SitlSection()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _ideal_world(cls, data: object) -> object:
+        """Resolve `sitl.ideal` into explicit values, so a dumped mission re-parses the same."""
+        if not isinstance(data, dict) or not isinstance(data.get("sitl"), dict):
+            return data
+        sitl = data["sitl"]
+        if sitl.get("ideal") is not True:
+            return data
+        sim = data.get("simulation")
+        dt = sim.get("dt", SimulationSection().dt) if isinstance(sim, dict) else None
+        ideal = {
+            "truth_dt": dt if dt is not None else SimulationSection().dt,
+            "launch_std": (0.0,) * 7,
+            "mocap_noise_m": 0.0,
+            "mocap_noise_rad": 0.0,
+            "mocap_latency_s": 0.0,
+            "link_latency_s": 0.0,
+            "operator_jitter_s": 0.0,
+            "pressure_noise_pa": 0.0,
+        }
+        sitl = {**ideal, **sitl}
+        data = {**data, "sitl": sitl}
+        ctrl = data.get("controller", {})
+        if isinstance(ctrl, dict):  # the controller knows the world's latencies
+            data["controller"] = {
+                "link_latency_s": sitl["link_latency_s"],
+                "mocap_latency_s": sitl["mocap_latency_s"],
+                **ctrl,
+            }
+        return data
 
 
 def _short(value: object, limit: int = 40) -> str:

@@ -62,6 +62,10 @@ class Plan:
     timings: dict[str, float]
     settings: dict = field(default_factory=dict)
     mppi: MPPIResult | None = None  # not saved
+    A: np.ndarray | None = None  # (N, 7, 7) the fitted A_k (the controller's delay predictor)
+    B: np.ndarray | None = None  # (N, 7, 1) B_k
+    delay_steps: int = 0  # d: rows 0 … d-1 are the commands already in flight (no feedback)
+    warm_start: np.ndarray | None = None  # (N,) the next replan's MPPI start: the flown ū
 
     def feedback_law(self) -> FeedbackLaw:
         return FeedbackLaw(self.x_nominal[:-1], self.gains, self.u_nominal)
@@ -77,6 +81,7 @@ class Plan:
     def save(self, path: Path) -> None:
         meta = {
             "dt": self.dt,
+            "delay_steps": self.delay_steps,
             "cost_history": self.cost_history,
             "timings": self.timings,
             "settings": self.settings,
@@ -88,6 +93,7 @@ class Plan:
             gains=self.gains,
             fit_residual=self.fit_residual,
             meta=np.array(json.dumps(meta)),
+            **({} if self.A is None else {"A": self.A, "B": self.B}),
         )
 
     @classmethod
@@ -103,6 +109,9 @@ class Plan:
                 cost_history=meta["cost_history"],
                 timings=meta["timings"],
                 settings=meta["settings"],
+                A=f["A"] if "A" in f else None,
+                B=f["B"] if "B" in f else None,
+                delay_steps=int(meta.get("delay_steps", 0)),
             )
 
 
@@ -142,11 +151,13 @@ class PerchPlanner:
         second = self.sim.rollout(state, u[:, cut:], feedback=fb)
         return second if first is None else concat([first, second])
 
-    def costs(self, base: BatchState, ring: RingEvent | None):
-        """J of each sampled sequence: the MPPI cost function for this start state."""
+    def costs(self, base: BatchState, ring: RingEvent | None, prefix: np.ndarray | None = None):
+        """J of each sampled sequence: the MPPI cost function for this start state. With a
+        `prefix` (d,) — the elevator rates already commanded, acting over the first d steps
+        (the link latency) — each sample is what acts after it."""
 
         def cost_fn(u: np.ndarray) -> np.ndarray:
-            res = self.rollouts(base, u, ring)
+            res = self.rollouts(base, with_prefix(prefix, u), ring)
             return terminal_cost(res.traj[:, -1], self.target, self.weights)
 
         return cost_fn
@@ -158,12 +169,30 @@ class PerchPlanner:
         mean: np.ndarray,
         ring: RingEvent | None = None,
         iterations: int | None = None,
+        prefix: np.ndarray | None = None,
     ) -> Plan:
-        """MPPI from `mean` (T,), the nominal rollout of the result, and its LS-TVLQR policy."""
+        """MPPI from `mean` (T,), the nominal, and its LS-TVLQR policy.
+
+        The actuation delay: `prefix` (d,) are the rates already commanded, which act over
+        the first d steps whatever the plan; MPPI optimizes the T − d inputs after them and
+        every rollout (MPPI, nominal, fit) applies the prefix first. The nominal is a
+        trajectory that was rolled out: the last iteration's best sample, or the new MPPI
+        mean ξ̂* rolled out, whichever has the lower J (the weighted mean of a rough
+        landscape can be far worse than any sample it averages)."""
         t0 = time.perf_counter()
-        result = self.mppi.optimize(mean, self.costs(base, ring), iterations)
+        d = 0 if prefix is None else len(prefix)
+        mean = np.asarray(mean, float)
+        result = self.mppi.optimize(mean[d:], self.costs(base, ring, prefix), iterations)
         t1 = time.perf_counter()
-        nominal = self.rollouts(base, result.mean[None], ring).traj[0]
+        last = result.iterations[-1]
+        best = last.samples[int(np.argmin(last.costs))]
+        # one rollout of both candidates: the new mean and the best evaluated sample
+        cand = with_prefix(prefix, np.clip(np.stack([result.mean, best]), *self._u_limits))
+        trajs = self.rollouts(base, cand, ring).traj
+        j = terminal_cost(trajs[:, -1], self.target, self.weights)
+        j = np.where(np.isfinite(j), j, np.inf)
+        pick = 0 if j[0] <= j[1] else 1
+        nominal, chosen = trajs[pick], cand[pick]
         u_nom = applied_rates(nominal, self.sim.dt)
         model, t_rollouts = self.fit(base, nominal, u_nom, ring)
         t2 = time.perf_counter()
@@ -175,7 +204,7 @@ class PerchPlanner:
             u_nominal=u_nom,
             gains=gains,
             fit_residual=model.residual,
-            cost_history=result.cost_history + [float(self._cost(nominal))],
+            cost_history=result.cost_history + [float(j[pick])],
             timings={
                 "mppi_s": t1 - t0,
                 "fit_rollouts_s": t_rollouts,
@@ -185,9 +214,18 @@ class PerchPlanner:
             settings={
                 "perch": _jsonable(asdict(self.settings)),
                 "iterations": len(result.iterations),
+                "nominal": "mean" if pick == 0 else "best sample",
             },
             mppi=result,
+            A=model.A,
+            B=model.B,
+            delay_steps=d,
+            warm_start=chosen,
         )
+
+    @property
+    def _u_limits(self) -> tuple[float, float]:
+        return self.mppi.u_min, self.mppi.u_max
 
     def perturbed_rollouts(self, base, nominal, u_nom, ring=None) -> np.ndarray:
         """K trajectories (K, N+1, 7) from x̄_0 + N(0, Σ_x) under ū + N(0, Σ_u); sample 0 is
@@ -372,6 +410,18 @@ def ring_from(disturbance, dt: float, start_time: float = 0.0) -> RingEvent | No
     if disturbance is None:
         return None
     return RingEvent(int(round((disturbance.inject_time - start_time) / dt)), disturbance.ring())
+
+
+def with_prefix(prefix: np.ndarray | None, u: np.ndarray) -> np.ndarray:
+    """(K, d + T): the in-flight rates `prefix` (d,) before each row of u (K, T)."""
+    if prefix is None or len(prefix) == 0:
+        return u
+    return np.concatenate([np.tile(np.asarray(prefix, float), (len(u), 1)), u], axis=1)
+
+
+def delay_steps(latency_s: float, dt: float) -> int:
+    """The actuation delay d in model steps: the link latency rounded to whole steps."""
+    return int(round(latency_s / dt))
 
 
 def position_error(traj: np.ndarray, target: np.ndarray) -> np.ndarray:
