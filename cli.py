@@ -628,9 +628,16 @@ def fly(
             rs, ls = log.replan_stats(), log.loop_stats()
             extra = f", loop {ls['rate_hz']:.0f} Hz ± {ls['jitter_ms_std']:.1f} ms" if ls else ""
             trig = f"{log.trigger_t:.3f} s" if log.trigger_t is not None else "-"
+            acc = [r for r in log.replans if r.accepted]
+            pred = (
+                f"; last plan J {acc[-1].cost:.3f}, "
+                f"predicted {100 * acc[-1].predicted_error:.1f} cm"
+                if acc
+                else ""
+            )
             typer.echo(
                 f"{c:>13} trial {i:2d} (seed {seed + i}): final error "
-                f"{100 * log.final_error:6.1f} cm; trigger {trig}; replans "
+                f"{100 * log.final_error:6.1f} cm{pred}; trigger {trig}; replans "
                 f"{rs['answered']}/{rs['requested']}, late {rs['late']}{extra}; log {path}"
             )
             if log.aborted and (log.fatal or m.backend == "hardware"):
@@ -655,6 +662,7 @@ def fly(
             "injected_s": [f.injected_t for f in logs],
             "ring_fired_s": [f.ring_fired_t for f in logs],
             "replans": [f.replan_stats() for f in logs],
+            "predictions": [f.predictions() for f in logs],
             "loop": [f.loop_stats() for f in logs],
             "aborted": [f.aborted for f in logs],
             "loop_rate_hz": [f.loop_stats().get("rate_hz") for f in logs],

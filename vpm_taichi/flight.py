@@ -108,6 +108,24 @@ class FlightLog:
             "compute_s_median": float(np.median([r.compute_s for r in done])) if done else None,
         }
 
+    def predictions(self) -> list[dict]:
+        """Per answered replan: J of its nominal, its predicted final error, whether it
+        flew, and the flown final error beside it [m]."""
+        return [
+            {
+                "id": r.id,
+                "t_request_s": r.t_request,
+                "event": r.event,
+                "cost": r.cost,
+                "predicted_error_m": r.predicted_error,
+                "accepted": r.accepted,
+                "skipped": r.skipped,
+                "flown_error_m": self.final_error,
+            }
+            for r in self.replans
+            if r.cost is not None or r.skipped is not None
+        ]
+
     def loop_stats(self) -> dict:
         if not self.loop_periods:
             return {}

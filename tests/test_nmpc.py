@@ -1,0 +1,80 @@
+"""The NMPC flies what it planned (issue 10): ideal-world regression, the link latency in the
+plant, replans' predictions against the flight, and ring events replanning at once."""
+
+import pytest
+
+from vpm_taichi import flight, perching, scenarios
+from vpm_taichi.missions import load_mission, parse_mission
+
+#: Small but not degenerate: the offline plan still converges to a perch a few cm off.
+SMALL = {
+    "planner": {"samples": 64, "offline_iterations": 15},
+    "policy": {"samples": 48},
+    "controller": {"replan_samples": 48, "replan_fit_samples": 48, "replan_iterations": 2},
+}
+
+
+def _mission(base="perch.yaml", sitl=None, **sections):
+    data = load_mission(base).model_dump()
+    for section, values in {**SMALL, **sections}.items():
+        data[section].update(values)
+    if sitl is not None:  # `ideal` fills what is not given, the controller's latencies too
+        data["sitl"] = sitl
+        for k in ("link_latency_s", "mocap_latency_s"):
+            data["controller"].pop(k)
+    return parse_mission(data)
+
+
+def _fly(m, condition="undisturbed", seed=0):
+    sim = scenarios.simulator_for(m)
+    plan = flight.offline_plan(m, perching.PerchPlanner(sim, perching.settings_from(m)))
+    return flight.fly(m, condition=condition, seed=seed, fast=True, plan=plan, record_wake=False)
+
+
+def test_ideal_switch_turns_every_imperfection_off_unless_set():
+    m = _mission(sitl={"ideal": True, "link_latency_s": 0.03})
+    s = m.sitl
+    assert s.truth_dt == m.simulation.dt and s.launch_std == (0.0,) * 7
+    assert s.mocap_noise_m == s.mocap_latency_s == s.operator_jitter_s == 0.0
+    assert s.link_latency_s == 0.03 and m.controller.link_latency_s == 0.03
+    assert m.controller.mocap_latency_s == 0.0
+    assert parse_mission(m.model_dump()) == m  # resolved: a dumped mission re-parses the same
+
+
+@pytest.mark.parametrize(
+    "sitl, limit",
+    [({"ideal": True}, 0.08), ({"ideal": True, "link_latency_s": 0.03}, 0.12)],
+    ids=["ideal", "link-latency"],
+)
+def test_undisturbed_perch_in_the_ideal_world(sitl, limit):
+    """Issue 10's requirement: the ideal world ends within 8 cm; the 30 ms link latency,
+    now part of the plant the planner and the TVLQR reason about, costs at most 4 more."""
+    log = _fly(_mission(sitl=sitl))
+    assert log.aborted is None
+    assert log.final_error < limit
+    assert not any(r.late for r in log.replans)
+
+
+def test_replans_predict_the_flown_final_error():
+    """Undisturbed, each accepted replan's nominal (a rolled-out trajectory, delay included)
+    ends where the flight ends, within 5 cm; J and the prediction are logged."""
+    log = _fly(_mission(sitl={"ideal": True, "link_latency_s": 0.03}))
+    acc = [r for r in log.replans if r.accepted]
+    assert len(acc) >= 3
+    for r in acc:
+        assert r.cost is not None and r.cost >= 0
+        assert abs(r.predicted_error - log.final_error) < 0.05, (r.id, r.predicted_error)
+
+
+def test_ring_trigger_replans_within_one_control_period_and_supersedes():
+    m = _mission("perch_disturbed.yaml")
+    log = _fly(m, "compensated", seed=3)
+    assert log.aborted is None and log.trigger_t is not None
+    first = min(r.t_request for r in log.replans if r.t_request >= log.trigger_t)
+    assert first - log.trigger_t <= 1.0 / m.controller.rate_hz + 1e-9
+    ring = [r for r in log.replans if r.event == "ring"]
+    assert len(ring) == 1 and ring[0].t_request == first
+    # a reply planned without the ring never takes over once the ring is in the model
+    before = [r for r in log.replans if r.id < ring[0].id and r.t_reply is not None]
+    assert not any(r.accepted and r.t_reply >= first for r in before)
+    assert any(r.accepted for r in log.replans if r.id >= ring[0].id)
