@@ -101,27 +101,12 @@ def free_velocity(b, x, z, vort: ti.template(), n):
 
 
 @ti.func
-def bound_velocity(b, x, z, bound: ti.template(), floor2):
-    """Velocity at (x, z) of the bound vortices, singular kernel Γ ẑ×d / (2π r²), r² ≥ r_c².
-
-    bound: (B, 3, N_b') rows x, z, Γ, zero-padded past N_b."""
-    ux = 0.0
-    uz = 0.0
-    for j in range(bound.shape[2]):
-        dx = x - bound[b, 0, j]
-        dz = z - bound[b, 1, j]
-        f = bound[b, 2, j] / ti.max(dx * dx + dz * dz, floor2)
-        ux -= f * dz
-        uz += f * dx
-    return ti.Vector([ux, uz]) * INV_2PI
-
-
-@ti.func
-def bound_velocity_smoothed(b, x, z, bound: ti.template(), core4):
-    """Velocity at a disturbance vortex (x, z) of core r_c (core4 = r_c⁴) from the bound
-    vortices, regularized by that core: Γ ẑ×d / (2π √(r_c⁴ + r⁴)). A ring's 3 cm blob sees
-    the plate's field smoothed over its core instead of being flung by the singular kernel
-    (the wake's 3 mm blobs keep the cheaper floored kernel: one divide, no root).
+def bound_velocity(b, x, z, bound: ti.template(), guard, smoothed: ti.template()):
+    """Velocity at a free vortex (x, z) of the bound vortices. On the wake's 3 mm blobs the
+    singular kernel Γ ẑ×d / (2π r²) with r² floored at guard = r_c² (one divide, no root);
+    `smoothed`, on a disturbance vortex of core r_c (guard = r_c⁴), regularized by that core,
+    Γ ẑ×d / (2π √(r_c⁴ + r⁴)): a ring's 3 cm blob sees the plate's field smoothed over its
+    core instead of being flung by the singular kernel.
 
     bound: (B, 3, N_b') rows x, z, Γ, zero-padded past N_b."""
     ux = 0.0
@@ -130,7 +115,11 @@ def bound_velocity_smoothed(b, x, z, bound: ti.template(), core4):
         dx = x - bound[b, 0, j]
         dz = z - bound[b, 1, j]
         r2 = dx * dx + dz * dz
-        f = bound[b, 2, j] / ti.sqrt(core4 + r2 * r2)
+        f = 0.0
+        if ti.static(smoothed):
+            f = bound[b, 2, j] / ti.sqrt(guard + r2 * r2)
+        else:
+            f = bound[b, 2, j] / ti.max(r2, guard)
         ux -= f * dz
         uz += f * dx
     return ti.Vector([ux, uz]) * INV_2PI
@@ -564,9 +553,9 @@ def _build(fp):
                                 z = vort[b, 1, i]
                                 v = free_velocity(b, x, z, vort, n_gather)
                                 if i >= wake0:
-                                    v += bound_velocity(b, x, z, s_bound, p.bound_floor2)
+                                    v += bound_velocity(b, x, z, s_bound, p.bound_floor2, False)
                                 else:
-                                    v += bound_velocity_smoothed(b, x, z, s_bound, vort[b, 3, i])
+                                    v += bound_velocity(b, x, z, s_bound, vort[b, 3, i], True)
                                     q = i // 2
                                     drift = ti.Vector(
                                         [pairs[b, q, PAIR_DRIFT_X], pairs[b, q, PAIR_DRIFT_Z]]
