@@ -194,12 +194,13 @@ def simulate(
 
     runtime.init(arch.value, sim_cfg.precision)
     from vpm_taichi import recording, scenarios
+    from vpm_taichi.glider import XDOT, ZDOT
 
     sim = scenarios.simulator_for(m)
     x0 = np.asarray(sim_cfg.initial_state, float)
     u = kin = None
     n = sim_cfg.steps
-    v = speed if speed is not None else float(np.hypot(x0[4], x0[5]))
+    v = speed if speed is not None else float(np.hypot(x0[XDOT], x0[ZDOT]))
     law = None
     if flown is not None:
         if n > len(flown.u_nominal):
@@ -240,7 +241,7 @@ def simulate(
             progress=progress,
         )
     wall = time.perf_counter() - t0
-    recording.log_run(rec, result, sim.glider, sim.layout)
+    recording.log_run(rec, result, sim.glider_params, sim.layout)
     recording.close_recording(rec)
 
     r = result.result
@@ -430,7 +431,7 @@ def plan(
         rec = recording.open_recording(log)
     except OSError as err:
         fail(f"cannot write {err.filename}: {err.strerror}", 1)
-    recording.log_plan(rec, result, sample_traj, last.costs, sim.glider, sim.layout)
+    recording.log_plan(rec, result, sample_traj, last.costs, sim.glider_params, sim.layout)
 
     t = result.timings
     err = result.final_error(planner.target)
@@ -621,7 +622,7 @@ def fly(
             path = out_dir / f"{c}-{i:02d}.rrd"
             try:
                 rec = recording.open_recording(path, blueprint=recording.flight_blueprint())
-                recording.log_flight(rec, log, sim.glider, sim.layout)
+                recording.log_flight(rec, log, sim.glider_params, sim.layout)
                 recording.close_recording(rec)
             except (OSError, RuntimeError) as err:
                 fail(f"--out {out_dir}: cannot write ({getattr(err, 'strerror', None) or err})", 1)

@@ -11,8 +11,8 @@ from typer.testing import CliRunner
 from cli import app
 from vpm_taichi.glider import GliderParams
 from vpm_taichi.model import Ring, VPMParams
+from vpm_taichi.mppi import MPPIConfig
 from vpm_taichi.perching import PerchPlanner, PerchSettings, Plan, RingEvent, position_error
-from vpm_taichi.planner import MPPIConfig
 from vpm_taichi.rollout import Simulator
 
 X0 = np.array([0.0, 0.0, 0.0, 0.0, 7.0, 0.0, 0.0])

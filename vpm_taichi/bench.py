@@ -3,7 +3,7 @@
 Each row is a full glider + VPM rollout of B instances over T steps from the mission's
 initial state, with noisy pull-up elevator commands like MPPI samples (so the LEV is shed and
 the wake reaches N_w,max), on a fresh copy of the initial state each repeat: nothing is cached
-between repeats that a replan could not cache. The NumPy reference (`reference.py`) runs the
+between repeats that a replan could not cache. The NumPy reference (`numpy_model.py`) runs the
 same step on the same inputs in the same precision.
 """
 
@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import reference
+from . import numpy_model
 from .rollout import BatchState, Simulator
 
 #: The paper's Table "Runtime vs. batch size" (RTX 5080, 80 steps, N_w,max = 60) [ms].
@@ -167,7 +167,7 @@ def run(
             paper_ms=PAPER_MS.get(b),
         )
         if b in numpy_batches:
-            ts = _time(lambda: reference.rollout(sim, init.copy(), u), 2)  # noqa: B023
+            ts = _time(lambda: numpy_model.rollout(sim, init.copy(), u), 2)  # noqa: B023
             row.numpy_ms = min(ts) * 1e3
         rows.append(row)
         if progress is not None:

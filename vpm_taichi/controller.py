@@ -35,9 +35,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .glider import PHI
 from .model import Ring
+from .mppi import shift, terminal_cost
 from .perching import PerchPlanner, Plan, delay_steps, position_error
-from .planner import shift, terminal_cost
 from .policy import applied_rates
 from .rollout import BatchState, FeedbackLaw, Simulator
 
@@ -263,7 +264,7 @@ class NMPC:
         """Outside any fitted model: kinematics only (positions with their rates, φ with u)."""
         out = x.copy()
         out[:3] += self.dt * x[4:]
-        out[3] += self.dt * u
+        out[PHI] += self.dt * u
         return out
 
     def command(self, t: float, x_hat: np.ndarray) -> float:

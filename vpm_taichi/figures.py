@@ -7,6 +7,8 @@ from pathlib import Path
 import matplotlib
 import numpy as np
 
+from .glider import X, Z
+
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
@@ -72,9 +74,9 @@ def experiment_figures(results: dict, target, out_dir: Path, stem: str) -> list[
             if tr.ndim != 2 or not len(tr):
                 continue  # a flight that ended before its first frame
             ax.plot(
-                tr[:, 0], tr[:, 1], color=CONDITION_COLORS[c], lw=0.8, label=c if i == 0 else None
+                tr[:, X], tr[:, Z], color=CONDITION_COLORS[c], lw=0.8, label=c if i == 0 else None
             )
-    ax.plot(target[0], target[1], "k*", ms=10, label="perch")
+    ax.plot(target[X], target[Z], "k*", ms=10, label="perch")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("z [m]")
     ax.set_aspect("equal")

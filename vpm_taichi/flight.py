@@ -24,7 +24,7 @@ import numpy as np
 from . import perching, scenarios
 from .controller import NMPC, ControllerConfig, PlannerError, PlannerProcess, replan
 from .estimator import StateEstimator
-from .glider import PHI, X, Z
+from .glider import PHI, XDOT, X, Z
 from .hardware import (
     ElevatorCalibration,
     HardwareError,
@@ -536,7 +536,7 @@ def _wait_for_launch(
             est.seed(pose.t, (pose.x, pose.z, pose.theta), np.zeros(3))
             continue
         est.update(pose.t, pose.x, pose.z, pose.theta)
-        if est.state()[4] > cfg.launch_speed:
+        if est.state()[XDOT] > cfg.launch_speed:
             return pose.t
 
 

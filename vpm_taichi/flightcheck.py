@@ -31,9 +31,9 @@ from pathlib import Path
 import numpy as np
 from scipy.signal import savgol_filter
 
-from . import reference
+from . import numpy_model
 from .estimator import ServoModel
-from .glider import GliderParams
+from .glider import PHI, THETA, GliderParams
 from .model import VPMParams
 from .rollout import Simulator
 
@@ -297,12 +297,12 @@ def replay(
         6: ("theta", 1),
     }.items():
         kin[:, col] = np.interp(t_model, t, meas[key][der])
-    kin[:, 3] = np.interp(t_model, t, traj.phi)
+    kin[:, PHI] = np.interp(t_model, t, traj.phi)
     acc = np.stack([np.interp(t_model, t, meas["x"][2]), np.interp(t_model, t, meas["z"][2])], -1)
-    normal = np.stack([-np.sin(kin[:, 2]), np.cos(kin[:, 2])], -1)
+    normal = np.stack([-np.sin(kin[:, THETA]), np.cos(kin[:, THETA])], -1)
     measured = (acc * normal).sum(-1)
     pd = np.interp(t_model, t, phidot)
-    fe, _ = reference.elevator_force(kin, pd, glider)
+    fe, _ = numpy_model.elevator_force(kin, pd, glider)
     out = {}
     for name, wing in (("vpm", "vpm"), ("flat_plate", "flat_plate")):
         sim = Simulator(glider, replace(vpm, wing_model=wing), dt)

@@ -19,7 +19,7 @@ from typing import Annotated, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from .glider import GliderParams
+from .glider import XDOT, ZDOT, GliderParams
 from .model import Ring, VPMParams
 
 MISSIONS_DIR = Path(__file__).resolve().parent.parent / "missions"
@@ -578,7 +578,7 @@ def physical_problems(m: Mission) -> list[str]:
             f"glider.inertia {g.inertia:g} kg m² is less than twice the wing's added "
             f"inertia {i_a:.3g} kg m²: the explicit integration diverges"
         )
-    speed = max(math.hypot(sim.initial_state[4], sim.initial_state[5]), 1.0)
+    speed = max(math.hypot(sim.initial_state[XDOT], sim.initial_state[ZDOT]), 1.0)
     dt = sim.dt
     if rho > 0:
         tau = g.mass / (rho * area * speed)

@@ -63,6 +63,8 @@ class VPMParams:
     shed_cap_chords: float = 0.25  # convective: largest distance / c (far shed vortices
     # barely touch the plate, and LEV and TEV then trade huge opposite Γ for Kelvin)
     shed_offset_chords: float = 0.02  # δ_s / c: the paper's fixed offset (and 𝒦₀'s columns)
+    cut_offset_chords: float = 0.02  # a ring is cut where it crosses the chord line offset
+    # this far against the normal / c (the paper's 2%)
     decay_rate: float = 0.2  # γ [1/s], Γ ← Γ e^{-γ Δt}
     alpha_crit: float = math.radians(15.0)  # LEV shedding onset (steady α) [rad]
     lev_criterion: Literal["suction", "alpha"] = "suction"  # see the module docstring

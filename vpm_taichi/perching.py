@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .glider import NX, X, Z
+from .glider import NX, THETA, XDOT, X, Z
 from .model import Ring
-from .planner import MPPI, MPPIConfig, MPPIResult, terminal_cost
+from .mppi import MPPI, MPPIConfig, MPPIResult, terminal_cost
 from .policy import LinearModel, applied_rates, finite_difference, fit_least_squares, tvlqr
 from .rollout import BatchState, FeedbackLaw, RolloutResult, Simulator, concat
 
@@ -74,7 +74,7 @@ class Plan:
         xf = self.x_nominal[-1]
         return {
             "position_m": float(np.hypot(xf[X] - target[X], xf[Z] - target[Z])),
-            "pitch_rad": float(xf[2] - target[2]),
+            "pitch_rad": float(xf[THETA] - target[THETA]),
             "final_state": xf.tolist(),
         }
 
@@ -121,7 +121,7 @@ class PerchPlanner:
     def __init__(self, sim: Simulator, settings: PerchSettings) -> None:
         self.sim = sim
         self.settings = settings
-        g = sim.glider
+        g = sim.glider_params
         self.mppi = MPPI(settings.mppi, -g.elevator_rate_max, g.elevator_rate_max)
         self.target = np.asarray(settings.target, float)
         self.weights = np.asarray(settings.weights, float)
@@ -354,13 +354,13 @@ def sweep_initial_speed(
 ) -> Sweep:
     """Fly the plan from initial ẋ values open loop, with LS-TVLQR and with FD-TVLQR."""
     x0 = np.tile(plan.x_nominal[0], (len(x_dot), 1))
-    x0[:, 4] = x_dot
+    x0[:, XDOT] = x_dot
     laws = {
         "open loop": None,
         "LS-TVLQR": plan.feedback_law(),
         "FD-TVLQR": FeedbackLaw(plan.x_nominal[:-1], fd_gains, plan.u_nominal),
     }
-    out = Sweep(x_dot, float(plan.x_nominal[0, 4]), tolerance, {}, {}, {}, {})
+    out = Sweep(x_dot, float(plan.x_nominal[0, XDOT]), tolerance, {}, {}, {}, {})
     for name, law in laws.items():
         traj = planner.closed_loop(base, x0, law, plan.u_nominal, ring).traj
         out.traj[name] = traj

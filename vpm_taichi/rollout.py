@@ -244,7 +244,7 @@ class Simulator:
     def __init__(self, glider: GliderParams, vpm: VPMParams, dt: float) -> None:
         if dt <= 0:
             raise ValueError(f"dt must be > 0, got {dt}")
-        self.glider = glider
+        self.glider_params = glider
         self.vpm = vpm
         self.dt = dt
         self.dtype = runtime_dtype()
@@ -274,14 +274,14 @@ class Simulator:
             encounter_step=vpm.encounter_step_chords * glider.chord,
             alpha_crit=vpm.alpha_crit,
             lesp_crit=lesp_critical(self.layout, vpm.alpha_crit),
-            cut_offset=0.02 * glider.chord,
+            cut_offset=vpm.cut_offset_chords * glider.chord,
             n_bound=vpm.bound_vortices,
             max_wake=vpm.max_wake,
         )
 
     def with_settings(self, **vpm_overrides: object) -> Simulator:
         """A simulator with some model settings replaced."""
-        return Simulator(self.glider, replace(self.vpm, **vpm_overrides), self.dt)
+        return Simulator(self.glider_params, replace(self.vpm, **vpm_overrides), self.dt)
 
     def initial_state(self, glider: np.ndarray) -> BatchState:
         return BatchState.initial(glider, self.vpm, self.dtype, self.layout.core_radius)

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import reference
-from .glider import PHI, X, Z
+from . import numpy_model
+from .glider import PHI, THETA, X, Z
 from .hardware import ElevatorCalibration
 from .missions import Mission
 from .model import Ring
@@ -166,7 +166,7 @@ class SimWorld:
         s = self.mission.sitl
         x = self.truth_at(t - s.mocap_latency_s)
         n = self.rng.normal(0.0, 1.0, 3) * [s.mocap_noise_m, s.mocap_noise_m, s.mocap_noise_rad]
-        return float(x[X] + n[0]), float(x[Z] + n[1]), float(x[2] + n[2])
+        return float(x[X] + n[0]), float(x[Z] + n[1]), float(x[THETA] + n[2])
 
     def pressure(self) -> float:
         """Stagnation pressure ½ρ max(0, −u·n)² of the free-vortex flow at the sensor [Pa]."""
@@ -174,7 +174,7 @@ class SimWorld:
         if d is None:
             return float(self.rng.normal(0.0, self.mission.sitl.pressure_noise_pa))
         p = np.array([[d.sensor_position]], self.state.vortices.dtype)
-        u = reference.free_velocity(p, self.state.vortices)[0, 0]
+        u = numpy_model.free_velocity(p, self.state.vortices)[0, 0]
         facing = math.radians(d.sensor_facing_deg)
         towards = -(u[0] * math.cos(facing) + u[1] * math.sin(facing))
         rho = self.mission.glider.air_density

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import theory
-from .glider import GliderParams
+from .glider import THETA, THETADOT, XDOT, ZDOT, GliderParams, X, Z
 from .missions import DisturbanceSection, Mission, load_mission
 from .model import Ring, VPMParams
 from .rollout import Simulator
@@ -131,14 +131,14 @@ def harmonic_run(glider, motion: str, k: float, n_b=20, frac=0.02, cfl=0.05) -> 
     steps = int(round(periods * 2 * math.pi / om / sim.dt))
     t = np.arange(steps) * sim.dt
     kin = np.zeros((steps, 7))
-    kin[:, 0], kin[:, 4] = U * t, U
+    kin[:, X], kin[:, XDOT] = U * t, U
     if motion == "plunge":
         amp = 0.01 * b
-        kin[:, 1], kin[:, 5] = amp * np.sin(om * t), amp * om * np.cos(om * t)
+        kin[:, Z], kin[:, ZDOT] = amp * np.sin(om * t), amp * om * np.cos(om * t)
         scale = amp / b
     else:
         amp = math.radians(1.0)
-        kin[:, 2], kin[:, 6] = amp * np.sin(om * t), amp * om * np.cos(om * t)
+        kin[:, THETA], kin[:, THETADOT] = amp * np.sin(om * t), amp * om * np.cos(om * t)
         scale = amp
     res = sim.rollout(sim.initial_state(kin[0]), kinematics=kin)
     cl = res.force[0, :, 1] / (0.5 * glider.air_density * U**2 * c * glider.span)
@@ -252,19 +252,19 @@ def convergence_in_dt(rep: TheoryReport, mission: Mission | None = None) -> None
         rep.add(
             case,
             "final position, 10 vs 2.5 ms [m]",
-            coarse[0],
-            fine[0],
+            coarse[X],
+            fine[X],
             dpos,
             pos_tol,
-            f"x, z = ({coarse[0]:.3f}, {coarse[1]:.3f}) vs ({fine[0]:.3f}, {fine[1]:.3f}) m",
+            f"x, z = ({coarse[X]:.3f}, {coarse[Z]:.3f}) vs ({fine[X]:.3f}, {fine[Z]:.3f}) m",
             False,
         )
         rep.add(
             case,
             "final pitch, 10 vs 2.5 ms [rad]",
-            coarse[2],
-            fine[2],
-            float(coarse[2] - fine[2]),
+            coarse[THETA],
+            fine[THETA],
+            float(coarse[THETA] - fine[THETA]),
             th_tol,
             "",
             False,

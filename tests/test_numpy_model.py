@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from vpm_taichi import reference
+from vpm_taichi import numpy_model
 from vpm_taichi.glider import GliderParams
 from vpm_taichi.model import Ring, VPMParams
 from vpm_taichi.rollout import Simulator
@@ -36,8 +36,8 @@ def test_kernel_matches_numpy_reference_over_100_steps(merge_rule):
     for s in (a, b, c):
         _pair(sim, s, (0.6, -0.3))
     got = sim.rollout(a, u)
-    want = reference.rollout(sim, b, u)
-    nudged = reference.rollout(sim, c, u)
+    want = numpy_model.rollout(sim, b, u)
+    nudged = numpy_model.rollout(sim, c, u)
 
     def per_flight(x, y):
         return np.abs(x - y).reshape(6, -1).max(axis=1)
@@ -71,8 +71,8 @@ def test_at_planner_step_kernel_differs_from_reference_only_by_roundoff_sensitiv
     states = [sim.initial_state(x) for x in (x0, x0 + [0, 0, 0, 0, 1e-15, 0, 0], x0)]
     for s in states:
         _pair(sim, s, (0.6, -0.3))
-    base = reference.rollout(sim, states[0], u)
-    nudged = reference.rollout(sim, states[1], u)
+    base = numpy_model.rollout(sim, states[0], u)
+    nudged = numpy_model.rollout(sim, states[1], u)
     kernel = sim.rollout(states[2], u)
     assert np.abs(base.force).max() > 5.0  # the pair's gust: the flight alone stays under 3 N
     envelope = np.abs(base.traj - nudged.traj).max()
@@ -87,7 +87,7 @@ def test_kernel_matches_reference_for_prescribed_motion_and_flat_plate():
     kin[:, 0], kin[:, 4] = 6.0 * t, 6.0
     kin[:, 2], kin[:, 6] = 3.0 * t, 3.0  # pitch ramp through α_crit
     got = sim.rollout(sim.initial_state(kin[0]), kinematics=kin)
-    want = reference.rollout(sim, sim.initial_state(kin[0]), kinematics=kin)
+    want = numpy_model.rollout(sim, sim.initial_state(kin[0]), kinematics=kin)
     assert want.shed.any()
     # To θ = 43° (LEVs from 20° on): past that the LEV cluster at the LE turns unstable and
     # last-bit differences grow ~10× a step (measured: 3e-12 N at step 48, 5e-7 N at 57).
@@ -96,5 +96,5 @@ def test_kernel_matches_reference_for_prescribed_motion_and_flat_plate():
     flat = sim.with_settings(wing_model="flat_plate")
     x0, u = _flight(3, 40, seed=5)
     got = flat.rollout(flat.initial_state(x0), u)
-    want = reference.rollout(flat, flat.initial_state(x0), u)
+    want = numpy_model.rollout(flat, flat.initial_state(x0), u)
     np.testing.assert_allclose(got.traj, want.traj, rtol=0, atol=1e-12)

@@ -3,7 +3,9 @@
 Same state (`BatchState`), same step order and same physics as the Taichi kernel in
 `rollout_kernels.py`, written for reading rather than speed: every instance and every vortex
 at once through broadcasting. The tests cross-check the kernel against it in float64, and
-`vpm bench` times it as the baseline the kernel's speed-up is measured against.
+`vpm bench` times it as the baseline the kernel's speed-up is measured against. Its field
+helpers are production code too: the SITL's pressure sensor (`free_velocity`) and the flight
+replay (`elevator_force`).
 """
 
 from __future__ import annotations
@@ -193,7 +195,7 @@ def segments_cross(p1, p2, q1, q2) -> np.ndarray:
 
 def encounter_substeps(sim: Simulator, state: BatchState) -> np.ndarray:
     """Sub-steps (B,) of the coming step, as the kernel's `encounter_substeps`."""
-    gp, lay, dt = sim.glider, sim.layout, sim.dt
+    gp, lay, dt = sim.glider_params, sim.layout, sim.dt
     xg, vort, pairs = state.glider, state.vortices, state.pairs
     th, w = xg[:, THETA], xg[:, THETADOT]
     fwd = np.stack([np.cos(th), np.sin(th)], -1)
@@ -223,7 +225,7 @@ def encounter_substeps(sim: Simulator, state: BatchState) -> np.ndarray:
 def _step(sim: Simulator, state: BatchState, h: float, decay, lesp: float) -> dict:
     """One model step of length h of every instance in `state` (in place, without the glider
     step): the loads and the circulation outputs."""
-    gp, vpm, lay = sim.glider, sim.vpm, sim.layout
+    gp, vpm, lay = sim.glider_params, sim.vpm, sim.layout
     n = state.batch
     nb, n_pairs = vpm.bound_vortices, state.disturbance_active.shape[1]
     w0 = 2 * n_pairs
@@ -330,7 +332,7 @@ def _step(sim: Simulator, state: BatchState, h: float, decay, lesp: float) -> di
         drift = np.repeat(pairs[:, :, PAIR_DRIFT_X : PAIR_DRIFT_X + 2], 2, axis=1)
         imposed = np.repeat(pairs[:, :, PAIR_IMPOSED], 2, axis=1)[..., None] != 0
         vel[:, :w0] = np.where(imposed, drift, vel[:, :w0] + drift)
-        q1 = r_le - 0.02 * gp.chord * normal
+        q1 = r_le - sim.vpm.cut_offset_chords * gp.chord * normal
         q2 = q1 + gp.chord * e_t
         for q in range(n_pairs):
             old_a, old_b = pts[:, 2 * q], pts[:, 2 * q + 1]
@@ -408,7 +410,7 @@ def rollout(
 ) -> RolloutResult:
     """Advance `state` in place, like `Simulator.rollout`, in the state's float type (no wake
     recording). Instances meeting a ring take the step in sub-steps, grouped by their count."""
-    gp, vpm, dt = sim.glider, sim.vpm, sim.dt
+    gp, vpm, dt = sim.glider_params, sim.vpm, sim.dt
     n = state.batch
     steps = kinematics.shape[-2] if kinematics is not None else np.shape(elevator_rate)[-1]
     u = np.broadcast_to(0.0 if elevator_rate is None else elevator_rate, (n, steps))

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from vpm_taichi.planner import MPPI, MPPIConfig, shift, terminal_cost
+from vpm_taichi.mppi import MPPI, MPPIConfig, shift, terminal_cost
 
 DT, T = 0.05, 40
 
