@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
@@ -121,8 +122,18 @@ def write_json(path: Path, payload: object) -> None:
         fail(f"--json {path}: cannot write ({err.strerror or err})", 1)
 
 
+_RUNS = itertools.count()
+
+
+def _run_stamp() -> str:
+    """A name unique to this run: the time, the process id, and a counter within the process
+    (two runs started in the same second, in one process or two, never share a log)."""
+    n = next(_RUNS)
+    return f"{datetime.now().strftime('%Y%m%d-%H%M%S')}-{os.getpid()}" + (f"-{n}" if n else "")
+
+
 def _default_log(kind: str) -> Path:
-    return LOG_DIR / f"{kind}-{datetime.now().strftime('%Y%m%d-%H%M%S')}.rrd"
+    return LOG_DIR / f"{kind}-{_run_stamp()}.rrd"
 
 
 @app.callback()
@@ -422,7 +433,7 @@ def plan(
     result = planner.plan(base, mean0, ring, iterations=its)
     last = result.mppi.iterations[-1]
     sample_traj = planner.rollouts(base, last.samples, ring).traj
-    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    stamp = _run_stamp()
     out = out or LOG_DIR / f"plan-{stamp}.npz"
     log = log or LOG_DIR / f"plan-{stamp}.rrd"
     try:
@@ -565,7 +576,7 @@ def fly(
     )
     if any(c != "undisturbed" for c in conds) and m.disturbance is None:
         fail(f"condition {conds[-1]}: mission {mission} has no disturbance section")
-    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    stamp = _run_stamp()
     out_dir = out or LOG_DIR / f"fly-{stamp}"
     if out_dir.exists() and not out_dir.is_dir():
         fail(f"--out {out_dir}: is a file; give a folder")
@@ -692,6 +703,38 @@ validate_app = typer.Typer(
 )
 app.add_typer(validate_app, name="validate")
 
+missions_app = typer.Typer(
+    help="The missions shipped with vpm (any --mission NAME finds them).",
+    rich_markup_mode=None,
+    invoke_without_command=True,
+)
+app.add_typer(missions_app, name="missions")
+
+
+@missions_app.callback()
+def missions_list(ctx: typer.Context) -> None:
+    """List the shipped missions (`vpm missions show NAME` prints one)."""
+    if ctx.invoked_subcommand is not None:
+        return
+    from vpm_taichi.missions import shipped_missions
+
+    for p in shipped_missions():
+        typer.echo(p.name)
+
+
+@missions_app.command("show")
+def missions_show(
+    name: Annotated[str, typer.Argument(help="A shipped mission, e.g. perch.yaml.")],
+) -> None:
+    """Print a shipped mission's YAML (copy it and edit the copy)."""
+    from vpm_taichi.missions import shipped_missions
+
+    found = {p.name: p for p in shipped_missions()}
+    p = found.get(name) or found.get(f"{name}.yaml")
+    if p is None:
+        fail(f"mission {name}: not shipped (shipped: {', '.join(found)})")
+    typer.echo(p.read_text(encoding="utf-8"), nl=False)
+
 
 @validate_app.command("theory")
 def validate_theory(
@@ -716,7 +759,7 @@ def validate_theory(
             f"{r.case:44} {r.quantity:42} {r.model:10.4g} {r.reference:10.4g} {r.error:+10.3g} "
             f"{r.tolerance:9.3g}  {_verdict(r)}"
         )
-    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    stamp = _run_stamp()
     out_dir = out or LOG_DIR / f"validate-{stamp}"
     try:
         figs = figures.theory_figures(rep, out_dir, "theory")
@@ -798,7 +841,7 @@ def validate_flight(
             f"{name:12} {st['mean']:+8.2f} {st['std']:8.2f}   {fc.PAPER[name]['mean']:+10.1f} "
             f"{fc.PAPER[name]['std']:11.1f}   n = {st['n']}"
         )
-    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    stamp = _run_stamp()
     out_dir = out or LOG_DIR / f"validate-{stamp}"
     try:
         fig = figures.acceleration_error_figure(comps, out_dir / "flight-acceleration-errors.png")

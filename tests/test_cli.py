@@ -149,3 +149,20 @@ def test_units_in_help_survive_rich_formatting():
         cwd=str(__import__("pathlib").Path(__file__).resolve().parent.parent),
     ).stdout
     assert "Time step [s]" in out and "speed [m/s]" in out
+
+
+def test_missions_lists_and_shows_the_shipped_missions():
+    from vpm_taichi.missions import MISSIONS_DIR
+
+    res = runner.invoke(app, ["missions"])
+    assert res.exit_code == 0 and "perch_disturbed.yaml" in res.stdout.split()
+    res = runner.invoke(app, ["missions", "show", "perch"])
+    assert res.exit_code == 0 and res.stdout == (MISSIONS_DIR / "perch.yaml").read_text()
+    res = runner.invoke(app, ["missions", "show", "nope.yaml"])
+    assert res.exit_code == 2 and "not shipped" in res.stderr
+
+
+def test_two_runs_in_one_second_get_their_own_logs():
+    import cli
+
+    assert cli._default_log("simulate") != cli._default_log("simulate")

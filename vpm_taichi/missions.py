@@ -22,7 +22,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from .glider import XDOT, ZDOT, GliderParams
 from .model import Ring, VPMParams
 
-MISSIONS_DIR = Path(__file__).resolve().parent.parent / "missions"
+#: The shipped missions: package data (the top-level missions/ of the source tree links here).
+MISSIONS_DIR = Path(__file__).resolve().parent / "missions_data"
 
 Positive = Annotated[float, Field(gt=0)]
 
@@ -403,8 +404,13 @@ def _key(err: ValidationError) -> str | None:
     return ".".join(str(p) for p in loc) if loc else None
 
 
+def shipped_missions() -> list[Path]:
+    """The missions that ship with the package, by name."""
+    return sorted(MISSIONS_DIR.glob("*.yaml"))
+
+
 def resolve_path(path: str | Path) -> Path:
-    """`path` as given, else the file of that name in the project's missions/ folder."""
+    """`path` as given, else the shipped mission of that name (`MISSIONS_DIR`)."""
     p = Path(path)
     if p.exists() or p.is_absolute():
         return p
