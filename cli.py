@@ -376,7 +376,7 @@ def bench(
     )
     from vpm_taichi import perching
 
-    planner = perching.PerchPlanner(sim, perching.settings_from(m))
+    planner = perching.PerchPlanner(sim, m.perch_settings())
     n = m.planner.horizon_steps
     mean = scenarios.elevator_rates(m.simulation.elevator_rate_schedule, n, sim.dt)
     result.replan = B.replan_cycle(planner, sim.initial_state(x0), mean)
@@ -423,7 +423,7 @@ def plan(
     from vpm_taichi import perching, recording, scenarios
 
     sim = scenarios.simulator_for(m)
-    planner = perching.PerchPlanner(sim, perching.settings_from(m))
+    planner = perching.PerchPlanner(sim, m.perch_settings())
     x0 = np.asarray(m.simulation.initial_state, float)
     base = sim.initial_state(x0)
     ring = perching.ring_from(m.disturbance, sim.dt)
@@ -467,7 +467,7 @@ def plan(
         + ")"
     )
     typer.echo(
-        f"policy: {planner.settings.fit_samples} rollouts {1e3 * t['fit_rollouts_s']:.1f} ms, "
+        f"policy: {planner.settings.policy.samples} rollouts {1e3 * t['fit_rollouts_s']:.1f} ms, "
         f"least-squares fit {1e3 * t['fit_s']:.1f} ms, Riccati {1e3 * t['riccati_s']:.1f} ms; "
         f"fit residual (RMS acceleration) median {np.median(result.fit_residual):.3g}"
     )
@@ -602,7 +602,7 @@ def fly(
             plan0 = _load_plan(plan_file)
         else:
             typer.echo("planning the perch before launch ...", err=True)
-            plan0 = flight.offline_plan(m, perching.PerchPlanner(sim, perching.settings_from(m)))
+            plan0 = flight.offline_plan(m, perching.PerchPlanner(sim, m.perch_settings()))
             if not plan_is_finite(plan0):
                 fail(
                     f"mission {mission}: the pre-launch plan is not finite (its rollouts "

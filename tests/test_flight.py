@@ -38,7 +38,7 @@ def _mission(base="perch_disturbed.yaml", **extra):
 def test_fast_sitl_is_deterministic_and_replans_on_time():
     m = _mission()
     sim = scenarios.simulator_for(m)
-    plan = flight.offline_plan(m, perching.PerchPlanner(sim, perching.settings_from(m)))
+    plan = flight.offline_plan(m, perching.PerchPlanner(sim, m.perch_settings()))
     a = flight.fly(m, condition="compensated", seed=3, fast=True, plan=plan, record_wake=False)
     b = flight.fly(m, condition="compensated", seed=3, fast=True, plan=plan, record_wake=False)
     assert a.aborted is None and a.final_error == b.final_error
@@ -180,7 +180,7 @@ def test_bad_mission_for_fly_exits_2(tmp_path):
 def test_oracle_condition_injects_the_true_ring_when_fired():
     m = _mission()
     sim = scenarios.simulator_for(m)
-    plan = flight.offline_plan(m, perching.PerchPlanner(sim, perching.settings_from(m)))
+    plan = flight.offline_plan(m, perching.PerchPlanner(sim, m.perch_settings()))
     log = flight.fly(m, condition="oracle", seed=2, fast=True, plan=plan, record_wake=False)
     assert log.aborted is None
     assert log.ring_fired_t <= log.injected_t < log.ring_fired_t + 1.5 / 120  # the next frame
@@ -265,7 +265,7 @@ def test_nan_mocap_pose_is_its_own_abort_reason(tmp_path):
     mocap.connect()
     m = _mission("perch.yaml", backend="hardware")
     sim = scenarios.simulator_for(m)
-    plan = flight.offline_plan(m, perching.PerchPlanner(sim, perching.settings_from(m)))
+    plan = flight.offline_plan(m, perching.PerchPlanner(sim, m.perch_settings()))
     log = flight.fly(m, plan=plan, link=link, mocap=mocap, fast=True)
     assert log.aborted.startswith("mocap pose not finite on the launcher: x = nan m")
     assert log.fatal and log.neutral_sent and not log.t
@@ -285,16 +285,16 @@ def test_elevator_integrates_over_the_measured_frame_interval():
 
     m = _mission("perch.yaml")
     sim = scenarios.simulator_for(m)
-    plan = flight.offline_plan(m, perching.PerchPlanner(sim, perching.settings_from(m)))
+    plan = flight.offline_plan(m, perching.PerchPlanner(sim, m.perch_settings()))
     world = SimWorld(m, np.random.default_rng(0), disturbed=False)
     world.relay.announce()
-    link = RelayLink(flight._relay_config(m, world.relay.path))
+    link = RelayLink(m.hardware.relay.config(world.relay.path))
     link.open()
     log = flight.FlightLog("undisturbed", 0, "sim", True, sim.dt, np.zeros(7))
-    planner = perching.PerchPlanner(sim, perching.replan_settings_from(m))
+    planner = perching.PerchPlanner(sim, m.replan_settings())
     loop = flight._Flight(
-        m, flight.controller_config(m), sim, planner, plan, log, world, None, link, None,
-        True, "undisturbed", False,
+        np.asarray(m.simulation.initial_state), None, m.controller.config(), sim, planner,
+        plan, log, world, None, link, None, True, "undisturbed", False,
     )  # fmt: skip
     x_hat = plan.x_nominal[0] + np.array([0, 0, 1.0, 0, 0, 0, 5.0])  # far off: u saturates
     for k in range(8):

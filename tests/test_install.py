@@ -21,8 +21,12 @@ def _run(cmd: list[str], cwd: Path, env: dict | None = None) -> subprocess.Compl
 def test_wheel_installs_and_flies_the_shipped_mission_from_any_folder(tmp_path):
     if shutil.which("pip", path=str(Path(sys.executable).parent)) is None:
         pytest.skip("no pip beside this interpreter: the build tool is missing")
+    # Build from a clean copy: an in-tree build/ would leave stale modules for later wheels.
+    src = tmp_path / "src"
+    skip = (".venv", "venv", "build", "*.egg-info", "logs", ".git", "__pycache__", ".*_cache")
+    shutil.copytree(ROOT, src, symlinks=True, ignore=shutil.ignore_patterns(*skip, ".hypothesis"))
     built = _run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp_path), str(ROOT)],
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp_path), str(src)],
         tmp_path,
     )
     wheels = list(tmp_path.glob("vpm-*.whl"))

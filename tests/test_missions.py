@@ -93,3 +93,36 @@ def test_model_section_defaults_are_the_models():
     shipped perch mission spells out those defaults."""
     assert ModelSection().params() == VPMParams()
     assert load_mission("perch.yaml").model.params() == VPMParams()
+
+
+def test_every_sections_defaults_are_its_dataclasses():
+    """Each default is written once, in the dataclass a section builds: an empty mission
+    builds exactly the dataclasses' defaults (no copy that could drift)."""
+    from vpm_taichi.controller import ControllerConfig
+    from vpm_taichi.hardware import ElevatorCalibration, MocapConfig, RelayConfig
+    from vpm_taichi.mppi import MPPIConfig
+    from vpm_taichi.perching import PerchSettings, PolicySettings
+
+    m = Mission()
+    assert m.glider.params() == GliderParams()
+    assert m.model.params() == VPMParams()
+    assert m.planner.mppi() == MPPIConfig()
+    assert m.policy.settings() == PolicySettings()
+    assert m.perch_settings() == PerchSettings()
+    assert m.replan_settings() == PerchSettings()  # no replan_* overrides by default
+    assert m.controller.config() == ControllerConfig()
+    assert m.hardware.relay.config() == RelayConfig()
+    assert m.hardware.relay.calibration() == ElevatorCalibration()
+    assert m.hardware.mocap.config() == MocapConfig()
+
+
+def test_replans_take_the_controllers_sample_counts_and_the_process_gets_built_settings():
+    import pickle
+
+    m = parse_mission({"controller": {"replan_samples": 48, "replan_fit_samples": 32}})
+    s = m.replan_settings()
+    assert (s.mppi.samples, s.policy.samples) == (48, 32)
+    assert m.perch_settings().mppi.samples == 256
+    setup = pickle.loads(pickle.dumps(m.planner_setup()))  # what crosses to the process
+    assert setup.settings == s and setup.glider == m.glider.params()
+    assert setup.min_replan_steps == m.controller.min_replan_steps

@@ -18,7 +18,8 @@ def double_integrator_cost(u: np.ndarray) -> np.ndarray:
 
 
 def test_mppi_reaches_the_optimum_of_a_double_integrator():
-    mppi = MPPI(MPPIConfig(samples=256, temperature=0.01, noise_std=0.5, seed=0), -2.0, 2.0)
+    cfg = MPPIConfig(samples=256, temperature=0.01, noise_std=0.5, seed=0, noise_smoothing_steps=1)
+    mppi = MPPI(cfg, -2.0, 2.0)
     res = mppi.optimize(np.zeros(T), double_integrator_cost, iterations=60)
     history = res.cost_history
     assert history[0] == pytest.approx(10.0)  # at rest, 1 m short
@@ -28,7 +29,8 @@ def test_mppi_reaches_the_optimum_of_a_double_integrator():
 
 
 def test_samples_respect_the_rate_limits_and_include_the_mean():
-    mppi = MPPI(MPPIConfig(samples=64, noise_std=50.0, seed=1), -13.0, 13.0)
+    cfg = MPPIConfig(samples=64, temperature=0.5, noise_std=50.0, seed=1, noise_smoothing_steps=1)
+    mppi = MPPI(cfg, -13.0, 13.0)
     mean = np.linspace(-20, 20, T)
     _, it = mppi.iterate(mean, double_integrator_cost)
     assert it.samples.min() >= -13.0 and it.samples.max() <= 13.0

@@ -27,7 +27,7 @@ def _mission(base="perch.yaml", sitl=None, **sections):
 
 def _fly(m, condition="undisturbed", seed=0):
     sim = scenarios.simulator_for(m)
-    plan = flight.offline_plan(m, perching.PerchPlanner(sim, perching.settings_from(m)))
+    plan = flight.offline_plan(m, perching.PerchPlanner(sim, m.perch_settings()))
     return flight.fly(m, condition=condition, seed=seed, fast=True, plan=plan, record_wake=False)
 
 

@@ -12,7 +12,14 @@ from cli import app
 from vpm_taichi.glider import GliderParams
 from vpm_taichi.model import Ring, VPMParams
 from vpm_taichi.mppi import MPPIConfig
-from vpm_taichi.perching import PerchPlanner, PerchSettings, Plan, RingEvent, position_error
+from vpm_taichi.perching import (
+    PerchPlanner,
+    PerchSettings,
+    Plan,
+    PolicySettings,
+    RingEvent,
+    position_error,
+)
 from vpm_taichi.rollout import Simulator
 
 X0 = np.array([0.0, 0.0, 0.0, 0.0, 7.0, 0.0, 0.0])
@@ -20,10 +27,8 @@ X0 = np.array([0.0, 0.0, 0.0, 0.0, 7.0, 0.0, 0.0])
 
 def _make(samples=64, **mppi) -> PerchPlanner:
     sim = Simulator(GliderParams(), VPMParams(), 0.01)
-    cfg = MPPIConfig(
-        **{"samples": samples, "temperature": 0.05, "noise_std": 3.0, "smoothing": 5, **mppi}
-    )
-    return PerchPlanner(sim, PerchSettings(mppi=cfg, fit_samples=64))
+    cfg = MPPIConfig(**{"samples": samples, "temperature": 0.05, "noise_std": 3.0, **mppi})
+    return PerchPlanner(sim, PerchSettings(mppi=cfg, policy=PolicySettings(samples=64)))
 
 
 def _pull_up(n=77):

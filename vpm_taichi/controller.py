@@ -35,10 +35,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .glider import PHI
-from .model import Ring
+from .glider import PHI, GliderParams
+from .model import Ring, VPMParams
 from .mppi import shift, terminal_cost
-from .perching import PerchPlanner, Plan, delay_steps, position_error
+from .perching import PerchPlanner, PerchSettings, Plan, delay_steps, position_error
 from .policy import applied_rates
 from .rollout import BatchState, FeedbackLaw, Simulator
 
@@ -54,9 +54,13 @@ def plan_is_finite(plan: Plan) -> bool:
 
 @dataclass(frozen=True)
 class ControllerConfig:
+    """The NMPC and its estimator and safety limits; the mission's `controller:`
+    (`missions.ControllerSection` takes its defaults from here)."""
+
     rate_hz: float = 120.0  # control loop = mocap rate
     replan_hz: float = 10.0
     planning_latency_s: float = 0.1  # the projection horizon and the replan deadline
+    replan_iterations: int = 3  # MPPI iterations per replan in flight
     min_replan_steps: int = 5  # no replan with fewer steps left
     launch_speed: float = 3.0  # arm when the estimated ẋ exceeds it [m/s] (hardware)
     safety_box: tuple[float, float, float, float] = (-1.0, 6.0, -2.0, 2.0)  # x, x, z, z [m]
@@ -64,6 +68,8 @@ class ControllerConfig:
     estimator_discount: float = 0.5
     link_latency_s: float = 0.03  # PC → relay → receiver → servo, for the servo model
     mocap_latency_s: float = 0.008  # camera to PC, extrapolated by the estimator
+    trigger_threshold_pa: float = 15.0  # pressure over the baseline that detects the ring
+    trigger_baseline_tau_s: float = 1.0  # the baseline's time constant
 
 
 @dataclass
@@ -362,22 +368,33 @@ class NMPC:
         self.model.inject(self.vortex, ring)
 
 
-def _planner_main(conn, mission_data: dict, threads: int | None, iterations: int) -> None:
+@dataclass(frozen=True)
+class PlannerSetup:
+    """What the planner process builds its planner from: plain, picklable settings (no
+    mission to re-parse in the child). `settings` are the replans' (their sample counts)."""
+
+    glider: GliderParams
+    vpm: VPMParams
+    dt: float
+    settings: PerchSettings
+    x0: tuple[float, ...]  # the launch state: the kernels compile on it before launch
+    iterations: int
+    min_replan_steps: int
+
+
+def _planner_main(conn, setup: PlannerSetup, threads: int | None) -> None:
     """The planner process. Ctrl-C is the control process's to handle (it sends neutral and
     writes the log, then closes us), so SIGINT is ignored here; any error goes back over
     the pipe as one line instead of a traceback on the operator's terminal."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
-        from . import perching, runtime, scenarios
-        from .missions import parse_mission
+        from . import runtime
 
         runtime.init("cpu", "f32", threads)
-        mission = parse_mission(mission_data)
-        sim = scenarios.simulator_for(mission)
-        planner = perching.PerchPlanner(sim, perching.replan_settings_from(mission))
-        min_steps = ControllerConfig().min_replan_steps
-        x0 = np.asarray(mission.simulation.initial_state, float)  # compile before launch
-        n = mission.planner.horizon_steps
+        sim = Simulator(setup.glider, setup.vpm, setup.dt)
+        planner = PerchPlanner(sim, setup.settings)
+        x0 = np.asarray(setup.x0, float)  # compile before launch
+        n = setup.settings.horizon_steps
         warm = planner.plan(sim.initial_state(x0), np.zeros(n), iterations=1)
         sim.rollout(sim.initial_state(x0), np.zeros((1, 2)), feedback=warm.feedback_law())
         conn.send("ready")
@@ -385,7 +402,7 @@ def _planner_main(conn, mission_data: dict, threads: int | None, iterations: int
             req = conn.recv()
             if req is None:
                 return
-            reply = replan(planner, req, iterations, min_steps)
+            reply = replan(planner, req, setup.iterations, setup.min_replan_steps)
             conn.send((req.id, reply))
     except (EOFError, BrokenPipeError):
         return  # the control process is gone
@@ -401,8 +418,7 @@ def _planner_main(conn, mission_data: dict, threads: int | None, iterations: int
 class PlannerProcess:
     """The planning thread of the paper as a process (Taichi holds the GIL in kernels)."""
 
-    mission_data: dict
-    iterations: int
+    setup: PlannerSetup
     threads: int | None = 1
     busy: int | None = None  # id of the request in flight
     _conn: object = field(default=None, repr=False)
@@ -413,7 +429,7 @@ class PlannerProcess:
         self._conn, child = ctx.Pipe()
         self._proc = ctx.Process(
             target=_planner_main,
-            args=(child, self.mission_data, self.threads, self.iterations),
+            args=(child, self.setup, self.threads),
             daemon=True,
         )
         self._proc.start()

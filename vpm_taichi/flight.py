@@ -25,16 +25,9 @@ from . import perching, scenarios
 from .controller import NMPC, ControllerConfig, PlannerError, PlannerProcess, replan
 from .estimator import StateEstimator
 from .glider import PHI, XDOT, X, Z
-from .hardware import (
-    ElevatorCalibration,
-    HardwareError,
-    MocapClient,
-    MocapConfig,
-    PressureTrigger,
-    RelayConfig,
-    RelayLink,
-)
+from .hardware import HardwareError, MocapClient, PressureTrigger, RelayLink
 from .missions import Mission
+from .model import Ring
 from .sitl import SimWorld
 
 CONDITIONS = ("undisturbed", "uncompensated", "compensated")
@@ -138,35 +131,6 @@ class FlightLog:
         }
 
 
-def _relay_config(m: Mission, port: str) -> RelayConfig:
-    r = m.hardware.relay
-    cal = ElevatorCalibration(r.neutral_us, r.us_per_rad, r.reverse, r.min_us, r.max_us)
-    return RelayConfig(
-        port=port,
-        baud=r.baud,
-        channels=r.channels,
-        elevator_channel=r.elevator_channel,
-        neutral_us=r.neutral_us,
-        ready_timeout_s=r.ready_timeout_s,
-        calibration=cal,
-    )
-
-
-def controller_config(m: Mission) -> ControllerConfig:
-    c = m.controller
-    return ControllerConfig(
-        rate_hz=c.rate_hz,
-        replan_hz=c.replan_hz,
-        planning_latency_s=c.planning_latency_s,
-        launch_speed=c.launch_speed,
-        safety_box=tuple(c.safety_box),
-        stale_mocap_s=c.stale_mocap_s,
-        estimator_discount=c.estimator_discount,
-        link_latency_s=c.link_latency_s,
-        mocap_latency_s=c.mocap_latency_s,
-    )
-
-
 def offline_plan(m: Mission, planner: perching.PerchPlanner) -> perching.Plan:
     """The pre-launch plan from the nominal launch state, undisturbed (the ring is unknown).
     The elevator holds its launch angle over the first d steps (the link latency): no
@@ -202,10 +166,10 @@ def fly(
     already open (`connect_hardware`, checked before planning); `on_armed(message)` is called
     when the glider is tracked on the launcher and may be launched."""
     condition = condition or m.condition
-    cfg = controller_config(m)
+    cfg = m.controller.config()
     sim = scenarios.simulator_for(m)
-    plan = plan or offline_plan(m, perching.PerchPlanner(sim, perching.settings_from(m)))
-    planner = perching.PerchPlanner(sim, perching.replan_settings_from(m))
+    plan = plan or offline_plan(m, perching.PerchPlanner(sim, m.perch_settings()))
+    planner = perching.PerchPlanner(sim, m.replan_settings())
     target = np.asarray(m.planner.target_state, float)
     log = FlightLog(condition, seed, m.backend, fast, sim.dt, target, plan=plan)
     rng = np.random.default_rng(seed)
@@ -215,7 +179,7 @@ def fly(
     log.hardware_reader = False
     port = world.relay.path if world is not None else m.hardware.relay.port
     opened = link is not None
-    link = link or RelayLink(_relay_config(m, port))
+    link = link or RelayLink(m.hardware.relay.config(port))
     proc = None
     try:
         if world is not None:
@@ -223,14 +187,27 @@ def fly(
         if not opened:
             link.open()
         if world is None and mocap is None:
-            mocap = MocapClient(_mocap_config(m))
+            mocap = MocapClient(m.hardware.mocap.config())
             mocap.connect()
         if not fast:
-            proc = PlannerProcess(m.model_dump(), m.controller.replan_iterations, threads)
+            proc = PlannerProcess(m.planner_setup(), threads)
             proc.start()
             _warm_up(sim, world)
         _Flight(
-            m, cfg, sim, planner, plan, log, world, mocap, link, proc, fast, condition, record_wake
+            np.asarray(m.simulation.initial_state, float),
+            m.disturbance.detected_ring() if m.disturbance is not None else None,
+            cfg,
+            sim,
+            planner,
+            plan,
+            log,
+            world,
+            mocap,
+            link,
+            proc,
+            fast,
+            condition,
+            record_wake,
         ).run(on_armed)
     except (HardwareError, PlannerError) as err:
         log.aborted = str(err)
@@ -255,9 +232,9 @@ def fly(
 def connect_hardware(m: Mission) -> tuple[RelayLink, MocapClient]:
     """Open the relay and the mocap stream before planning (so a missing port or a silent
     server costs seconds, not a plan); HardwareError with the one-line reason otherwise."""
-    link = RelayLink(_relay_config(m, m.hardware.relay.port))
+    link = RelayLink(m.hardware.relay.config())
     link.open()
-    mocap = MocapClient(_mocap_config(m))
+    mocap = MocapClient(m.hardware.mocap.config())
     try:
         mocap.connect()
     except BaseException:
@@ -267,26 +244,16 @@ def connect_hardware(m: Mission) -> tuple[RelayLink, MocapClient]:
     return link, mocap
 
 
-def _mocap_config(m: Mission) -> MocapConfig:
-    c = m.hardware.mocap
-    return MocapConfig(
-        system=c.system,
-        host=c.host,
-        rigid_body=c.rigid_body,
-        forward_axis=c.forward_axis,
-        up_axis=c.up_axis,
-        body_forward_axis=c.body_forward_axis,
-        connect_timeout_s=c.connect_timeout_s,
-    )
-
-
 class _Flight:
-    """The control loop's state and its stages, one method each, run once per mocap frame."""
+    """The control loop's state and its stages, one method each, run once per mocap frame.
+    Built from settings, not the mission: the launch state x0, the ring the pressure trigger
+    puts in the model (`detected`, None without a disturbance), the controller's config."""
 
     def __init__(
         self,
-        m,
-        cfg,
+        x0: np.ndarray,
+        detected: Ring | None,
+        cfg: ControllerConfig,
         sim,
         planner,
         plan,
@@ -299,13 +266,14 @@ class _Flight:
         condition,
         record_wake,
     ):
-        self.m, self.cfg, self.planner, self.log = m, cfg, planner, log
+        self.detected, self.cfg, self.planner, self.log = detected, cfg, planner, log
         self.world, self.mocap, self.link, self.proc = world, mocap, link, proc
         self.fast, self.condition, self.record_wake = fast, condition, record_wake
-        g = m.glider
-        self.t_end = m.planner.horizon_steps * sim.dt
+        g = self.glider = sim.glider_params
+        horizon = planner.settings.horizon_steps
+        self.t_end = horizon * sim.dt
         self.frame_dt = 1.0 / cfg.rate_hz
-        self.x0 = np.asarray(m.simulation.initial_state, float)
+        self.x0 = np.asarray(x0, float)
         self.est = StateEstimator(
             cfg.estimator_discount,
             g.elevator_rate_max,
@@ -313,11 +281,9 @@ class _Flight:
             self.x0[PHI],
             cfg.mocap_latency_s,
         )
-        self.nmpc = NMPC(sim, cfg, plan, m.planner.horizon_steps, self.x0, g.elevator_rate_max)
+        self.nmpc = NMPC(sim, cfg, plan, horizon, self.x0, g.elevator_rate_max)
         log.replans = self.nmpc.replans
-        self.trigger = PressureTrigger(
-            m.controller.trigger_threshold_pa, m.controller.trigger_baseline_tau_s
-        )
+        self.trigger = PressureTrigger(cfg.trigger_threshold_pa, cfg.trigger_baseline_tau_s)
         self.phi_cmd = float(self.x0[PHI])
         self.next_replan, self.next_pressure = 1.0 / cfg.replan_hz, 0.0
         self.pending: list = []  # fast mode: (time it takes effect, request id, reply)
@@ -396,7 +362,7 @@ class _Flight:
     def sense_ring(self, t: float) -> None:
         """Pressure sensor → trigger → the characterized ring enters the model (compensated);
         or, as an SITL diagnostic, the true ring when it is fired (oracle)."""
-        world, log, d = self.world, self.log, self.m.disturbance
+        world, log = self.world, self.log
         sent = 0
         if world is not None and t >= self.next_pressure:
             world.relay.send_pressure(world.pressure())
@@ -406,8 +372,8 @@ class _Flight:
             log.pressure.append((t, p))
             if self.trigger.update(t, p):
                 log.trigger_t = t
-                if self.condition == "compensated" and d is not None:
-                    self.nmpc.inject_ring(d.detected_ring())
+                if self.condition == "compensated" and self.detected is not None:
+                    self.nmpc.inject_ring(self.detected)
                     log.injected_t, self.event = t, "ring"
         if (
             self.condition == ORACLE
@@ -422,7 +388,7 @@ class _Flight:
         """Request a replan at 10 Hz, or at once when the ring entered the model (an event
         pre-empts the grid, and a replan in flight that does not know the ring is
         superseded); take the replies that are due."""
-        nmpc, c = self.nmpc, self.m.controller
+        nmpc = self.nmpc
         event = self.event
         if event is not None:
             if self.fast:
@@ -436,7 +402,9 @@ class _Flight:
             if self.fast:
                 self.req_id += 1
                 req = nmpc.request(t, x_hat, self.req_id, event)
-                reply = replan(self.planner, req, c.replan_iterations, self.cfg.min_replan_steps)
+                reply = replan(
+                    self.planner, req, self.cfg.replan_iterations, self.cfg.min_replan_steps
+                )
                 self.pending.append((t + self.cfg.planning_latency_s, self.req_id, reply))
                 self._sent_request(t)
             elif self.proc.busy is None:
@@ -466,7 +434,7 @@ class _Flight:
         The integration runs over the measured interval since the previous frame (mocap at
         240 Hz with `rate_hz: 120` must not slew the elevator twice as fast as the servo can),
         capped at the stale-mocap limit. False (and the flight aborts) if u is not finite."""
-        g, log = self.m.glider, self.log
+        g, log = self.glider, self.log
         u = self.nmpc.command(t, x_hat)
         if not math.isfinite(u):
             log.aborted, log.fatal = f"elevator command not finite at t = {t:.3f} s", True

@@ -36,7 +36,7 @@ class ElevatorCalibration:
     """Pulse width for an elevator angle: µs = neutral + sign · φ · us_per_rad, clamped."""
 
     neutral_us: int = 1500
-    us_per_rad: float = 500.0 / 0.9473  # full down at φ_min
+    us_per_rad: float = 527.8  # ≈ 500 µs / 0.9473 rad: full down at φ_min
     reverse: bool = False
     min_us: int = 1000
     max_us: int = 2000
@@ -57,7 +57,6 @@ class RelayConfig:
     baud: int = 115200
     channels: int = 8
     elevator_channel: int = 2  # 1-based; 2 on Futaba radios
-    neutral_us: int = 1500
     ready_timeout_s: float = 3.0  # opening the port resets the Nano (DTR)
     calibration: ElevatorCalibration = ElevatorCalibration()
 
@@ -107,7 +106,7 @@ class RelayLink:
 
     def send_elevator(self, phi: float) -> int:
         """Command elevator angle φ [rad]; the other channels stay neutral. Returns the µs."""
-        pulses = [self.config.neutral_us] * self.config.channels
+        pulses = [self.config.calibration.neutral_us] * self.config.channels
         us = self.config.calibration.pulse(phi)
         pulses[self.config.elevator_channel - 1] = us
         self.send_pulses(pulses)
@@ -145,7 +144,7 @@ class RelayLink:
             return False
         sent = False
         try:
-            self.send_pulses([self.config.neutral_us] * self.config.channels)
+            self.send_pulses([self.config.calibration.neutral_us] * self.config.channels)
             self.port.flush()
             sent = True
         except (HardwareError, serial.SerialException, OSError):

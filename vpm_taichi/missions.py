@@ -4,6 +4,12 @@ Every key is checked: an unknown key, a wrong type or an out-of-range value rais
 `MissionError` with a one-line message naming the key and the allowed range. Defaults are
 those of DESIGN.md (the MIT "R1" glider, the paper's perch problem).
 
+This module is the one place a mission becomes the runtime's settings: each section's
+defaults are those of the frozen dataclass it builds (`GliderParams`, `VPMParams`,
+`MPPIConfig`, `PerchSettings`, `PolicySettings`, `ControllerConfig`, `RelayConfig` with
+`ElevatorCalibration`, `MocapConfig`), read from it here, and its builder method is the only
+converter; below a mission nothing reads the pydantic sections again.
+
 Hostile files are refused before YAML builds anything: a file over `MAX_BYTES`, one that is
 not UTF-8 text, nesting deeper than `MAX_DEPTH`, or aliases that would expand to more than
 `MAX_NODES` values (a "billion laughs" file of 1 KB). Every number must be finite and within
@@ -13,14 +19,30 @@ not UTF-8 text, nesting deeper than `MAX_DEPTH`, or aliases that would expand to
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from .controller import ControllerConfig, PlannerSetup
 from .glider import XDOT, ZDOT, GliderParams
+from .hardware import ElevatorCalibration, MocapConfig, RelayConfig
 from .model import Ring, VPMParams
+from .mppi import MPPIConfig
+from .perching import PerchSettings, PolicySettings
+
+# The defaults, each written once: in the dataclass a section builds.
+_GLIDER = GliderParams()
+_VPM = VPMParams()
+_MPPI = MPPIConfig()
+_PERCH = PerchSettings()
+_POLICY = PolicySettings()
+_CONTROLLER = ControllerConfig()
+_RELAY = RelayConfig()
+_CAL = ElevatorCalibration()
+_MOCAP = MocapConfig()
 
 #: The shipped missions: package data (the top-level missions/ of the source tree links here).
 MISSIONS_DIR = Path(__file__).resolve().parent / "missions_data"
@@ -51,19 +73,19 @@ class _Strict(BaseModel):
 class GliderSection(_Strict):
     """Glider constants [SI]; see `GliderParams`."""
 
-    mass: Positive = 0.08
-    inertia: Positive = 0.0015
-    wing_area: Positive = 0.0885
-    elevator_area: Positive = 0.0147
-    wing_arm: float = 0.0
-    tail_arm: Positive = 0.27
-    elevator_arm: Annotated[float, Field(ge=0)] = 0.022
-    chord: Annotated[float, Field(gt=0, le=2.0)] = 0.15
-    air_density: Positive = 1.204
-    gravity: Annotated[float, Field(ge=0)] = 9.81
-    elevator_min: Annotated[float, Field(ge=-math.pi / 2, le=0)] = -0.9473
-    elevator_max: Annotated[float, Field(ge=0, le=math.pi / 2)] = 0.4463
-    elevator_rate_max: Positive = 13.0
+    mass: Positive = _GLIDER.mass
+    inertia: Positive = _GLIDER.inertia
+    wing_area: Positive = _GLIDER.wing_area
+    elevator_area: Positive = _GLIDER.elevator_area
+    wing_arm: float = _GLIDER.wing_arm
+    tail_arm: Positive = _GLIDER.tail_arm
+    elevator_arm: Annotated[float, Field(ge=0)] = _GLIDER.elevator_arm
+    chord: Annotated[float, Field(gt=0, le=2.0)] = _GLIDER.chord
+    air_density: Positive = _GLIDER.air_density
+    gravity: Annotated[float, Field(ge=0)] = _GLIDER.gravity
+    elevator_min: Annotated[float, Field(ge=-math.pi / 2, le=0)] = _GLIDER.elevator_min
+    elevator_max: Annotated[float, Field(ge=0, le=math.pi / 2)] = _GLIDER.elevator_max
+    elevator_rate_max: Positive = _GLIDER.elevator_rate_max
 
     def params(self) -> GliderParams:
         return GliderParams(**self.model_dump())
@@ -72,23 +94,25 @@ class GliderSection(_Strict):
 class ModelSection(_Strict):
     """Vortex particle model settings; see `VPMParams`."""
 
-    wing: Literal["vpm", "flat_plate"] = "vpm"
-    bound_vortices: Annotated[int, Field(ge=2, le=200)] = 20
-    core_radius_chords: Annotated[float, Field(gt=0, le=0.5)] = 0.02
-    shed_offset: Literal["convective", "fixed"] = "convective"
-    shed_fraction: Annotated[float, Field(gt=0, le=1)] = 0.25
-    lev_criterion: Literal["suction", "alpha"] = "suction"
-    shed_floor_chords: Annotated[float, Field(gt=0, le=0.5)] = 0.005
-    shed_offset_chords: Annotated[float, Field(gt=0, le=0.5)] = 0.02
-    decay_rate: Annotated[float, Field(ge=0, lt=1)] = 0.2
-    alpha_crit_deg: Annotated[float, Field(ge=0, le=90)] = 15.0
-    max_wake_particles: Annotated[int, Field(ge=2, le=10000)] = 60
-    merge_rule: Literal["weighted", "mean"] = "weighted"
-    ref_chord_fraction: Annotated[float, Field(ge=0, le=1)] = 0.25
-    max_disturbance_pairs: Annotated[int, Field(ge=1, le=16)] = 2
+    wing: Literal["vpm", "flat_plate"] = _VPM.wing_model
+    bound_vortices: Annotated[int, Field(ge=2, le=200)] = _VPM.bound_vortices
+    core_radius_chords: Annotated[float, Field(gt=0, le=0.5)] = _VPM.core_radius_chords
+    shed_offset: Literal["convective", "fixed"] = _VPM.shed_offset
+    shed_fraction: Annotated[float, Field(gt=0, le=1)] = _VPM.shed_fraction
+    lev_criterion: Literal["suction", "alpha"] = _VPM.lev_criterion
+    shed_floor_chords: Annotated[float, Field(gt=0, le=0.5)] = _VPM.shed_floor_chords
+    shed_offset_chords: Annotated[float, Field(gt=0, le=0.5)] = _VPM.shed_offset_chords
+    decay_rate: Annotated[float, Field(ge=0, lt=1)] = _VPM.decay_rate
+    # degrees in the file, radians in the model (the round trip is exact for 15°)
+    alpha_crit_deg: Annotated[float, Field(ge=0, le=90)] = math.degrees(_VPM.alpha_crit)
+    max_wake_particles: Annotated[int, Field(ge=2, le=10000)] = _VPM.max_wake
+    merge_rule: Literal["weighted", "mean"] = _VPM.merge_rule
+    ref_chord_fraction: Annotated[float, Field(ge=0, le=1)] = _VPM.ref_chord_fraction
+    max_disturbance_pairs: Annotated[int, Field(ge=1, le=16)] = _VPM.max_disturbance_pairs
 
     def params(self) -> VPMParams:
-        return VPMParams(
+        return replace(
+            _VPM,
             bound_vortices=self.bound_vortices,
             core_radius_chords=self.core_radius_chords,
             shed_offset=self.shed_offset,
@@ -188,47 +212,68 @@ Weights7 = tuple[
 class PlannerSection(_Strict):
     """MPPI (paper §IV-A): terminal cost J = (x_f − x_d)ᵀ Q (x_f − x_d) over the horizon."""
 
-    horizon_steps: Annotated[int, Field(ge=1, le=10000)] = 77
-    samples: Annotated[int, Field(ge=2, le=65536)] = 256
-    iterations: Annotated[int, Field(ge=1, le=1000)] = 3  # per replan in flight
-    offline_iterations: Annotated[int, Field(ge=1, le=10000)] = 40  # `vpm plan`
-    temperature: Annotated[float, Field(gt=0)] = 0.05  # λ
-    noise_std: Annotated[float, Field(gt=0, le=100)] = 3.0  # σ [rad/s] per step
-    noise_smoothing_steps: Annotated[int, Field(ge=1, le=1000)] = 5  # moving-average window
-    target_state: State7 = (3.5, 0.0, math.pi / 4, 0.0, 0.5, -0.5, 0.0)  # x_d
-    terminal_weights: Weights7 = (10.0, 10.0, 1.0, 0.0, 0.2, 0.2, 0.2)  # diag Q
-    seed: int = 0
+    horizon_steps: Annotated[int, Field(ge=1, le=10000)] = _PERCH.horizon_steps
+    samples: Annotated[int, Field(ge=2, le=65536)] = _MPPI.samples
+    iterations: Annotated[int, Field(ge=1, le=1000)] = _MPPI.iterations
+    offline_iterations: Annotated[int, Field(ge=1, le=10000)] = _PERCH.offline_iterations
+    temperature: Annotated[float, Field(gt=0)] = _MPPI.temperature  # λ
+    noise_std: Annotated[float, Field(gt=0, le=100)] = _MPPI.noise_std  # σ [rad/s] per step
+    noise_smoothing_steps: Annotated[int, Field(ge=1, le=1000)] = _MPPI.noise_smoothing_steps
+    target_state: State7 = _PERCH.target_state  # x_d
+    terminal_weights: Weights7 = _PERCH.terminal_weights  # diag Q
+    seed: int = _MPPI.seed
+
+    def mppi(self, samples: int | None = None) -> MPPIConfig:
+        """MPPI's settings; `samples` overrides K (the in-flight replans')."""
+        return MPPIConfig(
+            samples=samples or self.samples,
+            iterations=self.iterations,
+            temperature=self.temperature,
+            noise_std=self.noise_std,
+            seed=self.seed,
+            noise_smoothing_steps=self.noise_smoothing_steps,
+        )
 
 
 class PolicySection(_Strict):
     """Least-squares system synthesis and TVLQR (paper §IV-B)."""
 
-    samples: Annotated[int, Field(ge=8, le=65536)] = 256  # K
-    state_std: Weights7 = (0.01, 0.01, 0.01, 0.01, 0.1, 0.1, 0.1)  # Σ_x^½
-    input_std: Annotated[float, Field(ge=0, le=100)] = 1.0  # Σ_u^½ [rad/s]
-    state_weights: Weights7 = (0.1, 0.1, 5.0, 0.1, 0.1, 0.1, 5.0)  # diag Q_c
-    final_weights: Weights7 = (400.0, 400.0, 10.0, 1.0, 1.0, 1.0, 1.0)  # diag Q_f,c
-    input_weight: Annotated[float, Field(gt=0)] = 0.01  # R_c
-    fd_eps: tuple[float, float, float, float, float, float] = (1e-3, 1e-3, 1e-2, 1e-2, 1e-2, 1e-2)
+    samples: Annotated[int, Field(ge=8, le=65536)] = _POLICY.samples  # K
+    state_std: Weights7 = _POLICY.state_std  # Σ_x^½
+    input_std: Annotated[float, Field(ge=0, le=100)] = _POLICY.input_std  # Σ_u^½ [rad/s]
+    state_weights: Weights7 = _POLICY.state_weights  # diag Q_c
+    final_weights: Weights7 = _POLICY.final_weights  # diag Q_f,c
+    input_weight: Annotated[float, Field(gt=0)] = _POLICY.input_weight  # R_c
+    fd_eps: tuple[float, float, float, float, float, float] = _POLICY.fd_eps
+
+    def settings(self, samples: int | None = None) -> PolicySettings:
+        """The synthesis settings; `samples` overrides K (the in-flight replans')."""
+        return PolicySettings(**{**self.model_dump(), "samples": samples or self.samples})
 
 
 class ControllerSection(_Strict):
     """The NMPC (paper §IV-C) and its estimator and safety limits."""
 
-    rate_hz: Annotated[float, Field(ge=10, le=1000)] = 120.0
-    replan_hz: Annotated[float, Field(gt=0, le=100)] = 10.0
-    planning_latency_s: Annotated[float, Field(gt=0, le=1)] = 0.1
-    replan_iterations: Annotated[int, Field(ge=1, le=100)] = 3
+    rate_hz: Annotated[float, Field(ge=10, le=1000)] = _CONTROLLER.rate_hz
+    replan_hz: Annotated[float, Field(gt=0, le=100)] = _CONTROLLER.replan_hz
+    planning_latency_s: Annotated[float, Field(gt=0, le=1)] = _CONTROLLER.planning_latency_s
+    replan_iterations: Annotated[int, Field(ge=1, le=100)] = _CONTROLLER.replan_iterations
+    min_replan_steps: Annotated[int, Field(ge=1, le=10000)] = _CONTROLLER.min_replan_steps
     replan_samples: Annotated[int, Field(ge=2, le=65536)] | None = None  # default: planner's
     replan_fit_samples: Annotated[int, Field(ge=8, le=65536)] | None = None  # default: policy's
-    launch_speed: Annotated[float, Field(gt=0, le=30)] = 3.0
-    safety_box: tuple[float, float, float, float] = (-1.0, 6.0, -2.0, 2.0)
-    stale_mocap_s: Annotated[float, Field(gt=0, le=1)] = 0.05
-    estimator_discount: Annotated[float, Field(gt=0, lt=1)] = 0.5  # α-β-γ filter θ
-    link_latency_s: Annotated[float, Field(ge=0, le=0.5)] = 0.03
-    mocap_latency_s: Annotated[float, Field(ge=0, le=0.5)] = 0.008  # extrapolated by the estimator
-    trigger_threshold_pa: Annotated[float, Field(gt=0)] = 15.0
-    trigger_baseline_tau_s: Annotated[float, Field(gt=0)] = 1.0
+    launch_speed: Annotated[float, Field(gt=0, le=30)] = _CONTROLLER.launch_speed
+    safety_box: tuple[float, float, float, float] = _CONTROLLER.safety_box
+    stale_mocap_s: Annotated[float, Field(gt=0, le=1)] = _CONTROLLER.stale_mocap_s
+    # α-β-γ filter θ
+    estimator_discount: Annotated[float, Field(gt=0, lt=1)] = _CONTROLLER.estimator_discount
+    link_latency_s: Annotated[float, Field(ge=0, le=0.5)] = _CONTROLLER.link_latency_s
+    # extrapolated by the estimator
+    mocap_latency_s: Annotated[float, Field(ge=0, le=0.5)] = _CONTROLLER.mocap_latency_s
+    trigger_threshold_pa: Annotated[float, Field(gt=0)] = _CONTROLLER.trigger_threshold_pa
+    trigger_baseline_tau_s: Annotated[float, Field(gt=0)] = _CONTROLLER.trigger_baseline_tau_s
+
+    def config(self) -> ControllerConfig:
+        return ControllerConfig(**self.model_dump(exclude={"replan_samples", "replan_fit_samples"}))
 
     @model_validator(mode="after")
     def _box(self) -> ControllerSection:
@@ -238,27 +283,49 @@ class ControllerSection(_Strict):
         return self
 
 
+Axis = Literal["+x", "-x", "+y", "-y", "+z", "-z"]
+
+
 class MocapSection(_Strict):
-    system: Literal["vicon", "optitrack", "qualisys", "vrpn", "mock"] = "vicon"
-    host: str = "192.168.1.10"
-    rigid_body: str = "glider"
-    forward_axis: Literal["+x", "-x", "+y", "-y", "+z", "-z"] = "+x"
-    up_axis: Literal["+x", "-x", "+y", "-y", "+z", "-z"] = "+z"
-    body_forward_axis: Literal["+x", "-x", "+y", "-y", "+z", "-z"] = "+x"
-    connect_timeout_s: Annotated[float, Field(gt=0, le=60)] = 3.0
+    system: Literal["vicon", "optitrack", "qualisys", "vrpn", "mock"] = _MOCAP.system
+    host: str = _MOCAP.host
+    rigid_body: str = _MOCAP.rigid_body
+    forward_axis: Axis = _MOCAP.forward_axis
+    up_axis: Axis = _MOCAP.up_axis
+    body_forward_axis: Axis = _MOCAP.body_forward_axis
+    connect_timeout_s: Annotated[float, Field(gt=0, le=60)] = _MOCAP.connect_timeout_s
+
+    def config(self) -> MocapConfig:
+        return MocapConfig(**self.model_dump())
 
 
 class RelaySection(_Strict):
-    port: str = "/dev/ttyUSB0"
-    baud: Annotated[int, Field(ge=1200, le=2_000_000)] = 115200
-    channels: Annotated[int, Field(ge=1, le=8)] = 8
-    elevator_channel: Annotated[int, Field(ge=1, le=8)] = 2
-    neutral_us: Annotated[int, Field(ge=1000, le=2000)] = 1500
-    us_per_rad: Annotated[float, Field(gt=0)] = 527.8
-    reverse: bool = False
-    min_us: Annotated[int, Field(ge=500, le=2500)] = 1000
-    max_us: Annotated[int, Field(ge=500, le=2500)] = 2000
-    ready_timeout_s: Annotated[float, Field(gt=0, le=30)] = 3.0
+    port: str = _RELAY.port
+    baud: Annotated[int, Field(ge=1200, le=2_000_000)] = _RELAY.baud
+    channels: Annotated[int, Field(ge=1, le=8)] = _RELAY.channels
+    elevator_channel: Annotated[int, Field(ge=1, le=8)] = _RELAY.elevator_channel
+    neutral_us: Annotated[int, Field(ge=1000, le=2000)] = _CAL.neutral_us
+    us_per_rad: Annotated[float, Field(gt=0)] = _CAL.us_per_rad
+    reverse: bool = _CAL.reverse
+    min_us: Annotated[int, Field(ge=500, le=2500)] = _CAL.min_us
+    max_us: Annotated[int, Field(ge=500, le=2500)] = _CAL.max_us
+    ready_timeout_s: Annotated[float, Field(gt=0, le=30)] = _RELAY.ready_timeout_s
+
+    def calibration(self) -> ElevatorCalibration:
+        return ElevatorCalibration(
+            self.neutral_us, self.us_per_rad, self.reverse, self.min_us, self.max_us
+        )
+
+    def config(self, port: str | None = None) -> RelayConfig:
+        """The relay link's settings; `port` overrides the file's (the SITL's pty)."""
+        return RelayConfig(
+            port=self.port if port is None else port,
+            baud=self.baud,
+            channels=self.channels,
+            elevator_channel=self.elevator_channel,
+            ready_timeout_s=self.ready_timeout_s,
+            calibration=self.calibration(),
+        )
 
     @model_validator(mode="after")
     def _consistent(self) -> RelaySection:
@@ -346,6 +413,38 @@ class Mission(_Strict):
                 **ctrl,
             }
         return data
+
+    def perch_settings(self) -> PerchSettings:
+        """The pre-launch plan's settings (`vpm plan`, `vpm fly`)."""
+        return PerchSettings(
+            target_state=tuple(self.planner.target_state),
+            terminal_weights=tuple(self.planner.terminal_weights),
+            horizon_steps=self.planner.horizon_steps,
+            offline_iterations=self.planner.offline_iterations,
+            mppi=self.planner.mppi(),
+            policy=self.policy.settings(),
+        )
+
+    def replan_settings(self) -> PerchSettings:
+        """The in-flight replans' settings: the controller's sample counts where given."""
+        c = self.controller
+        return replace(
+            self.perch_settings(),
+            mppi=self.planner.mppi(c.replan_samples),
+            policy=self.policy.settings(c.replan_fit_samples),
+        )
+
+    def planner_setup(self) -> PlannerSetup:
+        """What the planner process of a real-time flight is built from."""
+        return PlannerSetup(
+            glider=self.glider.params(),
+            vpm=self.model.params(),
+            dt=self.simulation.dt,
+            settings=self.replan_settings(),
+            x0=tuple(self.simulation.initial_state),
+            iterations=self.controller.replan_iterations,
+            min_replan_steps=self.controller.min_replan_steps,
+        )
 
 
 def _short(value: object, limit: int = 40) -> str:

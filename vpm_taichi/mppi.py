@@ -17,15 +17,16 @@ import numpy as np
 
 @dataclass(frozen=True)
 class MPPIConfig:
-    """samples K, iterations per plan, temperature λ, noise σ [rad/s] per step, seed;
-    smoothing: moving-average window [steps] of the noise (1 = white), rescaled to σ."""
+    """samples K, iterations per replan, temperature λ, noise σ [rad/s] per step, seed;
+    noise_smoothing_steps: moving-average window [steps] of the noise (1 = white), rescaled
+    to σ. The defaults are the mission's (`missions.PlannerSection` takes them from here)."""
 
     samples: int = 256
     iterations: int = 3
-    temperature: float = 0.5
+    temperature: float = 0.05
     noise_std: float = 3.0
     seed: int = 0
-    smoothing: int = 1
+    noise_smoothing_steps: int = 5
 
 
 @dataclass
@@ -79,7 +80,7 @@ class MPPI:
 
     def _noise(self, k: int, t: int) -> np.ndarray:
         """(k, t) samples of N(0, σ²) per step, moving-average smoothed over `smoothing`."""
-        w = self.config.smoothing
+        w = self.config.noise_smoothing_steps
         white = self.rng.normal(0.0, 1.0, (k, t + w - 1))
         if w > 1:
             c = np.cumsum(np.pad(white, ((0, 0), (1, 0))), axis=1)

@@ -31,21 +31,30 @@ class RingEvent:
 
 
 @dataclass(frozen=True)
-class PerchSettings:
-    """The perch problem and the policy synthesis (defaults: the paper's §V-A values)."""
+class PolicySettings:
+    """Least-squares system synthesis and TVLQR (paper §IV-B); the mission's `policy:`."""
 
-    target: tuple[float, ...] = (3.5, 0.0, math.pi / 4, 0.0, 0.5, -0.5, 0.0)  # x_d
-    weights: tuple[float, ...] = (10.0, 10.0, 1.0, 0.0, 0.2, 0.2, 0.2)  # Q (MPPI)
-    horizon: int = 77
-    mppi: MPPIConfig = MPPIConfig()
-    fit_samples: int = 256  # K
+    samples: int = 256  # K perturbed rollouts
     state_std: tuple[float, ...] = (0.01, 0.01, 0.01, 0.01, 0.1, 0.1, 0.1)  # Σ_x^½
     input_std: float = 1.0  # Σ_u^½ [rad/s]
-    q_track: tuple[float, ...] = (0.1, 0.1, 5.0, 0.1, 0.1, 0.1, 5.0)  # Q_c
-    q_final: tuple[float, ...] = (400.0, 400.0, 10.0, 1.0, 1.0, 1.0, 1.0)  # Q_f,c
-    r_input: float = 0.01  # R_c
+    state_weights: tuple[float, ...] = (0.1, 0.1, 5.0, 0.1, 0.1, 0.1, 5.0)  # diag Q_c
+    final_weights: tuple[float, ...] = (400.0, 400.0, 10.0, 1.0, 1.0, 1.0, 1.0)  # diag Q_f,c
+    input_weight: float = 0.01  # R_c
     fd_eps: tuple[float, ...] = (1e-3, 1e-3, 1e-2, 1e-2, 1e-2, 1e-2)  # θ, φ, ẋ, ż, θ̇, u
-    seed: int = 0
+
+
+@dataclass(frozen=True)
+class PerchSettings:
+    """The perch problem (paper §V-A) and how it is planned; the mission's `planner:` and
+    `policy:` (`missions.PlannerSection` takes its defaults from here and from `MPPIConfig`).
+    The planner's random draws (MPPI and the policy's perturbations) follow `mppi.seed`."""
+
+    target_state: tuple[float, ...] = (3.5, 0.0, math.pi / 4, 0.0, 0.5, -0.5, 0.0)  # x_d
+    terminal_weights: tuple[float, ...] = (10.0, 10.0, 1.0, 0.0, 0.2, 0.2, 0.2)  # diag Q
+    horizon_steps: int = 77
+    offline_iterations: int = 40  # MPPI iterations of the pre-launch plan (`vpm plan`)
+    mppi: MPPIConfig = MPPIConfig()
+    policy: PolicySettings = PolicySettings()
 
 
 @dataclass
@@ -123,9 +132,9 @@ class PerchPlanner:
         self.settings = settings
         g = sim.glider_params
         self.mppi = MPPI(settings.mppi, -g.elevator_rate_max, g.elevator_rate_max)
-        self.target = np.asarray(settings.target, float)
-        self.weights = np.asarray(settings.weights, float)
-        self.rng = np.random.default_rng(settings.seed)
+        self.target = np.asarray(settings.target_state, float)
+        self.weights = np.asarray(settings.terminal_weights, float)
+        self.rng = np.random.default_rng(settings.mppi.seed)
 
     # -- rollouts -------------------------------------------------------------------------
     def rollouts(
@@ -230,8 +239,8 @@ class PerchPlanner:
     def perturbed_rollouts(self, base, nominal, u_nom, ring=None) -> np.ndarray:
         """K trajectories (K, N+1, 7) from x̄_0 + N(0, Σ_x) under ū + N(0, Σ_u); sample 0 is
         the nominal itself."""
-        s = self.settings
-        k = s.fit_samples
+        s = self.settings.policy
+        k = s.samples
         x0 = nominal[0] + self.rng.normal(0.0, 1.0, (k, NX)) * np.asarray(s.state_std)
         u = u_nom[None] + self.rng.normal(0.0, s.input_std, (k, len(u_nom)))
         x0[0], u[0] = nominal[0], u_nom
@@ -261,7 +270,7 @@ class PerchPlanner:
             return self.sim.rollout(st, u[:, None]).traj[:, -1]
 
         return finite_difference(
-            step_fn, nominal, u_nom, self.sim.dt, np.asarray(self.settings.fd_eps)
+            step_fn, nominal, u_nom, self.sim.dt, np.asarray(self.settings.policy.fd_eps)
         )
 
     def gains(self, model: LinearModel) -> np.ndarray:
@@ -270,13 +279,13 @@ class PerchPlanner:
         step against the terminal Q_f,c. (Taken per step, the running θ and θ̇ terms outweigh
         Q_f,c and the policy lands further from the perch than open loop, even on the fitted
         linear model.)"""
-        s, dt = self.settings, self.sim.dt
+        s, dt = self.settings.policy, self.sim.dt
         H, _ = tvlqr(
             model.A,
             model.B,
-            np.diag(s.q_track) * dt,
-            np.array([[s.r_input * dt]]),
-            np.diag(s.q_final),
+            np.diag(s.state_weights) * dt,
+            np.array([[s.input_weight * dt]]),
+            np.diag(s.final_weights),
         )
         return H[:, 0, :]
 
@@ -371,38 +380,8 @@ def sweep_initial_speed(
 
 
 def settings_from(mission) -> PerchSettings:
-    """The perch settings of a `missions.Mission`."""
-    pl, po = mission.planner, mission.policy
-    return PerchSettings(
-        target=tuple(pl.target_state),
-        weights=tuple(pl.terminal_weights),
-        horizon=pl.horizon_steps,
-        mppi=MPPIConfig(
-            samples=pl.samples,
-            iterations=pl.iterations,
-            temperature=pl.temperature,
-            noise_std=pl.noise_std,
-            seed=pl.seed,
-            smoothing=pl.noise_smoothing_steps,
-        ),
-        fit_samples=po.samples,
-        state_std=tuple(po.state_std),
-        input_std=po.input_std,
-        q_track=tuple(po.state_weights),
-        q_final=tuple(po.final_weights),
-        r_input=po.input_weight,
-        fd_eps=tuple(po.fd_eps),
-        seed=pl.seed,
-    )
-
-
-def replan_settings_from(mission) -> PerchSettings:
-    """The perch settings of in-flight replans (the controller's sample counts)."""
-    s, c = settings_from(mission), mission.controller
-    mppi = MPPIConfig(**{**asdict(s.mppi), "samples": c.replan_samples or s.mppi.samples})
-    return PerchSettings(
-        **{**asdict(s), "mppi": mppi, "fit_samples": c.replan_fit_samples or s.fit_samples}
-    )
+    """The perch settings of a `missions.Mission` (built there: `Mission.perch_settings`)."""
+    return mission.perch_settings()
 
 
 def ring_from(disturbance, dt: float, start_time: float = 0.0) -> RingEvent | None:

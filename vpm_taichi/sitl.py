@@ -124,10 +124,7 @@ class SimWorld:
         self.history = [(0.0, self.state.glider[0].copy())]
         self.history_t = [0.0]
         rel = mission.hardware.relay
-        cal = ElevatorCalibration(
-            rel.neutral_us, rel.us_per_rad, rel.reverse, rel.min_us, rel.max_us
-        )
-        self.relay = SimRelay(cal, s.link_latency_s, rel.elevator_channel)
+        self.relay = SimRelay(rel.calibration(), s.link_latency_s, rel.elevator_channel)
         d = mission.disturbance
         self.ring = None
         if disturbed and d is not None:
