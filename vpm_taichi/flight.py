@@ -193,22 +193,12 @@ def fly(
             proc = PlannerProcess(m.planner_setup(), threads)
             proc.start()
             _warm_up(sim, world)
+        x0 = np.asarray(m.simulation.initial_state, float)
+        detected = m.disturbance.detected_ring() if m.disturbance is not None else None
         _Flight(
-            np.asarray(m.simulation.initial_state, float),
-            m.disturbance.detected_ring() if m.disturbance is not None else None,
-            cfg,
-            sim,
-            planner,
-            plan,
-            log,
-            world,
-            mocap,
-            link,
-            proc,
-            fast,
-            condition,
-            record_wake,
-        ).run(on_armed)
+            x0, detected, cfg, sim, planner, plan, log, world, mocap, link, proc,
+            fast, condition, record_wake,
+        ).run(on_armed)  # fmt: skip
     except (HardwareError, PlannerError) as err:
         log.aborted = str(err)
         log.fatal = True
