@@ -163,6 +163,6 @@ def test_missions_lists_and_shows_the_shipped_missions():
 
 
 def test_two_runs_in_one_second_get_their_own_logs():
-    import cli
+    from vpm_taichi.commands import default_log
 
-    assert cli._default_log("simulate") != cli._default_log("simulate")
+    assert default_log("simulate") != default_log("simulate")

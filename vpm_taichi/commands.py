@@ -1,0 +1,915 @@
+"""The `vpm` commands as functions: each takes parsed options, does the work and returns a
+result object (`summary()`: the text it reports, `to_json()`: what `--json` writes).
+
+They live together here, not in the modules of their concepts, because each one joins
+several of them (missions, runtime, a simulator or planner, recording, figures): put in
+`scenarios` or `perching`, a command would make a computing module import `recording` and
+`figures`, and imports point down. cli.py only parses options, calls one of these and prints.
+A user's error is a `CommandError` (one line and an exit code), never a traceback.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import os
+import sys
+import time
+import zipfile
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+LOG_DIR = Path("logs")
+CONDITION_CHOICES = ("mission", "undisturbed", "uncompensated", "compensated", "oracle", "all")
+
+
+class CommandError(Exception):
+    """A user's error: a one-line `message` and the exit `code` it ends the command with."""
+
+    def __init__(self, message: str, code: int = 2) -> None:
+        super().__init__(message)
+        self.message, self.code = message, code
+
+
+def _echo_nothing(line: str) -> None:
+    """The default `echo`: a command called from Python prints nothing while it runs."""
+
+
+def load(mission_path: str, overrides: dict[str, Any]):
+    """The mission with command-line overrides; an error names the option it came from
+    (`--steps 0` is about --steps, whatever else was given)."""
+    from .missions import MissionError, load_mission, parse_mission
+
+    try:
+        mission = load_mission(mission_path)
+    except MissionError as err:
+        raise CommandError(str(err)) from None
+    if not overrides:
+        return mission
+    data = mission.model_dump()
+    for dotted, value in overrides.items():
+        section, key = dotted.split(".")
+        data[section][key] = value
+    try:
+        return parse_mission(data, f"mission {mission_path}")
+    except MissionError as err:
+        named = [d for d in overrides if err.key == d or str(err).find(f" {d} ") >= 0]
+        if named:
+            option = "--" + named[0].split(".")[1].replace("_", "-")
+            why = str(err).split(": ", 1)[1]
+            raise CommandError(f"option {option} {overrides[named[0]]}: {why}") from None
+        given = ", ".join(f"{k} = {v}" for k, v in overrides.items())
+        raise CommandError(f"{err} (with {given})") from None
+
+
+def load_plan(path: Path):
+    """A `vpm plan` file, or a CommandError (truncated, not a plan, not finite)."""
+    from .perching import Plan
+
+    try:
+        plan = Plan.load(path)
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as err:
+        why = str(err)[:80] or type(err).__name__
+        raise CommandError(f"--plan {path}: not a readable plan file ({why})") from None
+    if not all(np.isfinite(a).all() for a in (plan.x_nominal, plan.u_nominal, plan.gains)):
+        raise CommandError(f"--plan {path}: its nominal or gains are not finite")
+    if not (isinstance(plan.dt, (int, float)) and 0 < plan.dt <= 0.1):
+        raise CommandError(f"--plan {path}: time step {plan.dt!r} is not a plan's")
+    return plan
+
+
+def rerun_command(path: Path) -> str:
+    """The command that opens `path`: the viewer beside this Python when it is there (a venv
+    that was not activated), else plain `rerun`."""
+    exe = Path(sys.executable).parent / "rerun"
+    return f"{exe if exe.exists() else 'rerun'} {path}"
+
+
+def _writable_file(option: str, path: Path | None) -> None:
+    """A log path that is a folder is a one-line error before any work."""
+    if path is not None and path.is_dir():
+        raise CommandError(
+            f"{option} {path}: is a folder; give a file name (e.g. {path / 'run.rrd'})"
+        )
+
+
+def _cannot_write(option: str, path: Path, err: OSError) -> CommandError:
+    return CommandError(f"{option} {path}: cannot write ({err.strerror or err})", 1)
+
+
+_RUNS = itertools.count()
+
+
+def run_stamp() -> str:
+    """A name unique to this run: the time, the process id, and a counter within the process
+    (two runs started in the same second, in one process or two, never share a log)."""
+    n = next(_RUNS)
+    return f"{datetime.now().strftime('%Y%m%d-%H%M%S')}-{os.getpid()}" + (f"-{n}" if n else "")
+
+
+def default_log(kind: str) -> Path:
+    return LOG_DIR / f"{kind}-{run_stamp()}.rrd"
+
+
+# --- simulate -------------------------------------------------------------------------------
+
+
+@dataclass
+class SimulateResult:
+    """An open-loop (or plan-flown) run: the summary `--json` writes and the lines printed."""
+
+    record: dict
+    final_state: np.ndarray
+    diverged: bool
+    flown_line: str | None = None
+
+    def summary(self) -> str:
+        r = self.record
+        lines = [self.flown_line] if self.flown_line else []
+        lines.append(
+            f"{r['motion']}: {r['steps']} steps of {r['dt']:g} s in {r['wall_time_s']:.2f} s; "
+            "final x_g = " + np.array2string(self.final_state, precision=3, separator=", ")
+        )
+        lines.append(f"log: {r['log']}\nopen it with: {rerun_command(Path(r['log']))}")
+        return "\n".join(lines)
+
+    def to_json(self) -> dict:
+        return self.record
+
+
+def simulate(
+    mission: str = "perch.yaml",
+    *,
+    motion: str = "glider",
+    steps: int | None = None,
+    dt: float | None = None,
+    speed: float | None = None,
+    alpha_deg: float = 5.0,
+    pitch_rate_deg: float = 200.0,
+    pitch_max_deg: float = 60.0,
+    disturbance: bool | None = None,
+    plan_file: Path | None = None,
+    out: Path | None = None,
+    arch: str = "cpu",
+    precision: str | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> SimulateResult:
+    """Fly the glider open loop (or move the plate: motion "impulsive" / "pitch-ramp"), log
+    wake and loads to Rerun. `progress(k, n)` is told each step done."""
+    overrides = {
+        k: v
+        for k, v in {
+            "simulation.steps": steps,
+            "simulation.dt": dt,
+            "simulation.precision": precision,
+        }.items()
+        if v is not None
+    }
+    flown = None
+    _writable_file("--out", out)
+    if plan_file is not None:
+        flown = load_plan(plan_file)
+        if motion != "glider":
+            raise CommandError(
+                "--plan flies the glider: it cannot be combined with a prescribed --motion"
+            )
+        if dt is not None and abs(dt - flown.dt) > 1e-12:
+            raise CommandError(
+                f"--dt {dt}: the plan was made with dt = {flown.dt} and its gains need it"
+            )
+        overrides["simulation.dt"] = flown.dt
+        overrides["simulation.steps"] = steps or len(flown.u_nominal)
+    m = load(mission, overrides)
+    if disturbance and m.disturbance is None:
+        raise CommandError(f"--disturbance: mission {mission} has no disturbance section")
+    ring = m.disturbance if disturbance is not False else None
+    sim_cfg = m.simulation
+    if speed is not None and not (0 < speed <= 100):
+        raise CommandError(f"--speed: must be in (0, 100] m/s, got {speed}")
+
+    from . import runtime
+
+    runtime.init(arch, sim_cfg.precision)
+    from . import recording, scenarios
+    from .glider import XDOT, ZDOT
+
+    sim = scenarios.simulator_for(m)
+    x0 = np.asarray(sim_cfg.initial_state, float)
+    u = kin = None
+    n = sim_cfg.steps
+    v = speed if speed is not None else float(np.hypot(x0[XDOT], x0[ZDOT]))
+    law = None
+    if flown is not None:
+        if n > len(flown.u_nominal):
+            raise CommandError(f"--steps {n}: the plan covers {len(flown.u_nominal)} steps")
+        law = flown.feedback_law()
+        u = np.zeros(n)
+    elif motion == "glider":
+        u = scenarios.elevator_rates(sim_cfg.elevator_rate_schedule, n, sim_cfg.dt)
+    elif v <= 0:
+        raise CommandError("prescribed motion needs a speed > 0 (--speed)")
+    elif motion == "impulsive":
+        kin = scenarios.impulsive_start(v, math.radians(alpha_deg), n, sim_cfg.dt)
+    else:
+        kin = scenarios.pitch_ramp(
+            v, math.radians(pitch_rate_deg), math.radians(pitch_max_deg), n, sim_cfg.dt
+        )
+
+    log_path = out or default_log("simulate")
+    try:
+        rec = recording.open_recording(log_path)
+    except OSError as err:
+        raise _cannot_write("--out", log_path, err) from None
+    t0 = time.perf_counter()
+    result = scenarios.run(
+        sim,
+        x0,
+        elevator_rate=u,
+        kinematics=kin,
+        feedback=law,
+        disturbance=ring,
+        progress=(lambda k: progress(k, n)) if progress else None,
+    )
+    wall = time.perf_counter() - t0
+    recording.log_run(rec, result, sim.glider_params, sim.layout)
+    recording.close_recording(rec)
+
+    r = result.result
+    final = r.traj[0, -1]
+    flown_line = None
+    if flown is not None:
+        from .perching import position_error
+
+        tgt = np.asarray(m.planner.target_state)
+        flown_line = (
+            f"flew {plan_file} closed loop: final distance to x_d "
+            f"{100 * position_error(r.traj[0], tgt):.1f} cm (plan's nominal: "
+            f"{100 * position_error(flown.x_nominal, tgt):.1f} cm)"
+        )
+    record = {
+        "mission": str(mission),
+        "motion": motion,
+        "steps": n,
+        "dt": sim_cfg.dt,
+        "precision": sim_cfg.precision,
+        "final_state": final.tolist(),
+        "max_abs_wing_force_N": float(np.abs(r.force[0]).max()),
+        "lev_shedding_fraction": float(r.shed.mean()),
+        "final_wake_particles": int(result.result.wake.count[0, -1]),
+        "max_abs_total_circulation": float(np.abs(r.total_circulation).max()),
+        "disturbance_gamma": result.disturbance_gamma,
+        "disturbance_inject_step": result.inject_step,
+        "wall_time_s": wall,
+        "log": str(log_path),
+    }
+    return SimulateResult(record, final, not np.isfinite(r.traj).all(), flown_line)
+
+
+# --- bench ----------------------------------------------------------------------------------
+
+
+@dataclass
+class BenchReport:
+    """`vpm bench`: the table rows (printed as they come) and the replan cycle."""
+
+    result: Any  # bench.BenchResult
+    summary_lines: list[str] = field(default_factory=list)
+
+    def summary(self) -> str:
+        return "\n".join(self.summary_lines)
+
+    def to_json(self) -> dict:
+        payload = asdict(self.result)
+        for row, r in zip(payload["rows"], self.result.rows, strict=True):
+            row["speedup"] = r.speedup
+        return payload
+
+
+def bench(
+    mission: str = "perch.yaml",
+    *,
+    arch: str = "cpu",
+    threads: int | None = None,
+    steps: int = 80,
+    repeats: int = 7,
+    batches: str = "1,128,256,512,1024",
+    echo: Callable[[str], None] = _echo_nothing,
+) -> BenchReport:
+    """Time batched f32 rollouts against the paper's table and the NumPy reference; the
+    header and each row go to `echo` as they are measured, the rest is the summary."""
+    try:
+        sizes = [int(b) for b in batches.split(",")]
+    except ValueError:
+        raise CommandError(
+            f"--batches: expected comma-separated integers, got {batches!r}"
+        ) from None
+    if not sizes or min(sizes) < 1 or max(sizes) > 65536:
+        raise CommandError(f"--batches: sizes must be in [1, 65536], got {batches!r}")
+    m = load(mission, {"model.max_wake_particles": 60, "simulation.precision": "f32"})
+    from . import runtime
+
+    runtime.init(arch, "f32", threads, offline_cache=False)  # measure a real JIT compile
+    from . import bench as B
+    from . import perching, scenarios
+
+    sim = scenarios.simulator_for(m)
+    x0 = np.asarray(m.simulation.initial_state, float)
+    base = scenarios.elevator_rates(m.simulation.elevator_rate_schedule, steps, sim.dt)
+    t0 = time.perf_counter()
+    sim.rollout(sim.initial_state(x0), base[:1])
+    first_call = time.perf_counter() - t0
+    vpm = sim.vpm
+    settings = {
+        "steps": steps,
+        "dt": sim.dt,
+        "bound_vortices": vpm.bound_vortices,
+        "max_wake": vpm.max_wake,
+        "alpha_crit_deg": round(math.degrees(vpm.alpha_crit), 6),
+        "core_radius_chords": vpm.core_radius_chords,
+        "decay_rate": vpm.decay_rate,
+        "merge_rule": vpm.merge_rule,
+        "disturbance_pairs": vpm.max_disturbance_pairs,
+    }
+    result = B.BenchResult(
+        machine=B.machine_description(),
+        arch=arch,
+        threads=threads,
+        precision="f32",
+        settings=settings,
+        first_call_s=first_call,
+    )
+    echo(f"machine: {result.machine}; taichi arch {arch}, threads {threads or 'all'}")
+    echo("model: " + ", ".join(f"{k}={v}" for k, v in settings.items()))
+    echo(f"first call (JIT compile, no offline cache): {first_call:.2f} s")
+    echo(
+        f"{'B':>5} {'ms (median)':>12} {'ms (min)':>9} {'paper ms':>9} {'steps/s':>10}"
+        f" {'pairs/s':>9} {'numpy ms':>9} {'speed-up':>8}"
+    )
+
+    def show(r: B.BenchRow) -> None:
+        paper = f"{r.paper_ms:.1f}" if r.paper_ms is not None else "-"
+        npy = f"{r.numpy_ms:.0f}" if r.numpy_ms is not None else "-"
+        sp = f"{r.speedup:.0f}x" if r.speedup is not None else "-"
+        echo(
+            f"{r.batch:>5} {r.ms_median:>12.2f} {r.ms_min:>9.2f} {paper:>9} "
+            f"{r.model_steps_per_s:>10.3g} {r.pairs_per_s:>9.3g} {npy:>9} {sp:>8}"
+        )
+
+    result.rows = B.run(sim, x0, base, sizes, repeats, progress=show)
+    result.pair_ceiling_per_s = B.pair_ceiling()
+    floor = {r.batch: r.pairs_per_s * r.ms_median / result.pair_ceiling_per_s for r in result.rows}
+    lines = [
+        f"pair-loop ceiling (bare regularized gather, B=256, 64 sources): "
+        f"{result.pair_ceiling_per_s:.3g} pairs/s; at that rate the live pairs alone take "
+        + ", ".join(f"B={b}: {ms:.1f} ms" for b, ms in floor.items())
+    ]
+    planner = perching.PerchPlanner(sim, m.perch_settings())
+    n = m.planner.horizon_steps
+    mean = scenarios.elevator_rates(m.simulation.elevator_rate_schedule, n, sim.dt)
+    result.replan = B.replan_cycle(planner, sim.initial_state(x0), mean)
+    rp, k = result.replan, m.planner.samples
+    cycle = m.planner.iterations * rp.mppi_iteration_s + rp.fit_rollouts_s + rp.fit_and_riccati_s
+    lines.append(
+        f"replan cycle: one MPPI iteration ({k} x {n} steps) {1e3 * rp.mppi_iteration_s:.1f} ms;"
+        f" policy: {m.policy.samples} fit rollouts {1e3 * rp.fit_rollouts_s:.1f} ms, "
+        f"least-squares fit + Riccati {1e3 * rp.fit_and_riccati_s:.1f} ms (paper: 9 ms); "
+        f"{m.planner.iterations} iterations + policy = "
+        f"{1e3 * cycle:.0f} ms per replan (budget 100 ms at 10 Hz)"
+    )
+    return BenchReport(result, lines)
+
+
+# --- plan -----------------------------------------------------------------------------------
+
+
+@dataclass
+class PlanReport:
+    """`vpm plan`: the plan written, its log, and the summary `--json` writes."""
+
+    record: dict
+    lines: list[str]
+
+    def summary(self) -> str:
+        return "\n".join(self.lines)
+
+    def to_json(self) -> dict:
+        return self.record
+
+
+def plan(
+    mission: str = "perch.yaml",
+    *,
+    iterations: int | None = None,
+    out: Path | None = None,
+    log: Path | None = None,
+    sweep: bool = False,
+    sweep_points: int = 21,
+    figure: Path | None = None,
+    arch: str = "cpu",
+    threads: int | None = None,
+) -> PlanReport:
+    """Plan the perch (MPPI over VPM rollouts) and its least-squares TVLQR policy; save the
+    plan (.npz) and its Rerun log, and with `sweep` the initial-ẋ sweep and its figure."""
+    m = load(mission, {})
+    for option, path in (("--out", out), ("--log", log), ("--figure", figure)):
+        _writable_file(option, path)
+    from . import runtime
+
+    runtime.init(arch, "f32", threads)
+    from . import perching, recording, scenarios
+
+    sim = scenarios.simulator_for(m)
+    planner = perching.PerchPlanner(sim, m.perch_settings())
+    x0 = np.asarray(m.simulation.initial_state, float)
+    base = sim.initial_state(x0)
+    ring = perching.ring_from(m.disturbance, sim.dt)
+    n = m.planner.horizon_steps
+    mean0 = scenarios.elevator_rates(m.simulation.elevator_rate_schedule, n, sim.dt)
+    its = iterations or m.planner.offline_iterations
+    result = planner.plan(base, mean0, ring, iterations=its)
+    last = result.mppi.iterations[-1]
+    sample_traj = planner.rollouts(base, last.samples, ring).traj
+    stamp = run_stamp()
+    out = out or LOG_DIR / f"plan-{stamp}.npz"
+    log = log or LOG_DIR / f"plan-{stamp}.rrd"
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        result.save(out)
+        rec = recording.open_recording(log)
+    except OSError as err:
+        raise CommandError(f"cannot write {err.filename}: {err.strerror}", 1) from None
+    recording.log_plan(rec, result, sample_traj, last.costs, sim.glider_params, sim.layout)
+
+    t = result.timings
+    err = result.final_error(planner.target)
+    hist = result.cost_history
+    k = planner.settings.mppi.samples
+    xf = np.array(err["final_state"])
+    lines = [
+        f"MPPI: {its} iterations x {k} samples x {n} steps in {t['mppi_s']:.2f} s "
+        f"({1e3 * t['mppi_s'] / its:.0f} ms per iteration)",
+        "terminal cost J per iteration: "
+        + " ".join(f"{c:.3g}" for c in hist[:: max(1, len(hist) // 12)])
+        + f" ... {hist[-1]:.3g}",
+        "nominal final state [x, z, θ, φ, ẋ, ż, θ̇] = "
+        + np.array2string(xf, precision=3, separator=", ")
+        + f"; position error {100 * err['position_m']:.1f} cm, pitch error "
+        f"{math.degrees(err['pitch_rad']):+.1f}° (x_d = "
+        + np.array2string(planner.target, precision=3, separator=", ")
+        + ")",
+        f"policy: {planner.settings.policy.samples} rollouts {1e3 * t['fit_rollouts_s']:.1f} ms, "
+        f"least-squares fit {1e3 * t['fit_s']:.1f} ms, Riccati {1e3 * t['riccati_s']:.1f} ms; "
+        f"fit residual (RMS acceleration) median {np.median(result.fit_residual):.3g}",
+    ]
+    record = {
+        "mission": mission,
+        "iterations": its,
+        "cost_history": hist,
+        "final_error": err,
+        "timings_s": t,
+        "plan": str(out),
+        "log": str(log),
+    }
+    if sweep:
+        fd = planner.fd_model(base, result.x_nominal, result.u_nominal, ring)
+        fd_gains = planner.gains(fd)
+        x_dot = np.linspace(6.0, 8.0, sweep_points)
+        sw = perching.sweep_initial_speed(planner, base, result, fd_gains, x_dot, ring)
+        recording.log_sweep(rec, sw)
+        fig = figure or LOG_DIR / f"sweep-{stamp}.png"
+        from . import figures
+
+        figures.sweep_figure(sw, fig)
+        lines.append(f"sweep of initial ẋ over [6, 8] m/s ({sweep_points} points), closed loop:")
+
+        def span(roa) -> str:
+            return f"[{roa[0]:.2f}, {roa[1]:.2f}] m/s" if roa else "none"
+
+        for name in sw.cost:
+            lines.append(
+                f"  {name:>9}: median cost {np.median(sw.cost[name]):.3g}; region of attraction"
+                f" for < 5 cm to x_d {span(sw.roa(name))}, to the nominal's end "
+                f"{span(sw.roa(name, tracking=True))}"
+            )
+        lines.append(f"figure: {fig}")
+        record["sweep"] = sw.summary()
+        record["figure"] = str(fig)
+    recording.close_recording(rec)
+    lines.append(f"plan: {out}\nlog: {log}\nopen it with: {rerun_command(log)}")
+    return PlanReport(record, lines)
+
+
+# --- fly ------------------------------------------------------------------------------------
+
+
+@dataclass
+class RingCharacterization:
+    """`vpm fly --characterize`: where the ring's centre was at the trigger."""
+
+    record: dict
+
+    def summary(self) -> str:
+        ch = self.record
+        return (
+            "ring centre relative to the sensor at the trigger: "
+            f"offset_from_sensor: [{ch['offset_from_sensor'][0]:.4f}, "
+            f"{ch['offset_from_sensor'][1]:.4f}] (std {ch['std'][1]:.4f} m over "
+            f"{ch['shots']} shots) — put it in the mission's disturbance section"
+        )
+
+    def to_json(self) -> dict:
+        return self.record
+
+
+def characterize(
+    mission: str = "perch.yaml", *, trials: int = 1, seed: int = 0, fast: bool = False
+) -> RingCharacterization:
+    """Fire the mission's ring in SITL (at least 5 shots) and locate it at the trigger."""
+    m = load(mission, {})
+    from . import runtime
+
+    runtime.init("cpu", "f32", None if fast else 1)
+    from .sitl import characterize_ring
+
+    try:
+        return RingCharacterization(characterize_ring(m, shots=max(trials, 5), seed=seed))
+    except ValueError as err:
+        raise CommandError(str(err)) from None
+
+
+@dataclass
+class FlyReport:
+    """`vpm fly`: the flight logs per condition, the figures, and the flight that failed."""
+
+    mission: str
+    fast: bool
+    trials: int
+    results: dict[str, list]  # condition -> [flight.FlightLog]
+    out_dir: Path
+    figures: list[Path] | None
+    failure: Any = None  # the flight.FlightLog that ended the run, if one did
+
+    @property
+    def exit_code(self) -> int:
+        """0; 130 for a flight ended by Ctrl-C, 1 for any other failure."""
+        if self.failure is None:
+            return 0
+        return 130 if self.failure.interrupted == "SIGINT" else 1
+
+    def summary(self) -> str:
+        lines = ["condition       median   mean    std [cm]   late replans"]
+        for c, logs in self.results.items():
+            e = 100 * np.array([f.final_error for f in logs])
+            late = [s for f in logs if (s := f.replan_stats()["late_share"]) is not None]
+            shown = f"{100 * np.mean(late):.0f}%" if late else "- (none answered)"
+            lines.append(f"{c:>13}  {np.median(e):6.1f} {e.mean():6.1f} {e.std():6.1f}     {shown}")
+        if self.figures is not None:
+            lines.append("figures: " + ", ".join(str(p) for p in self.figures))
+        first = self.out_dir / f"{next(iter(self.results))}-00.rrd"
+        lines.append(f"logs: {self.out_dir}\nopen the first flight with: {rerun_command(first)}")
+        return "\n".join(lines)
+
+    def to_json(self) -> dict:
+        summary = {"mission": self.mission, "fast": self.fast, "trials": self.trials}
+        conditions = {}
+        for c, logs in self.results.items():
+            e = 100 * np.array([f.final_error for f in logs])
+            conditions[c] = {
+                "final_error_m": [f.final_error for f in logs],
+                "median_m": float(np.median(e) / 100),
+                "trigger_s": [f.trigger_t for f in logs],
+                "injected_s": [f.injected_t for f in logs],
+                "ring_fired_s": [f.ring_fired_t for f in logs],
+                "replans": [f.replan_stats() for f in logs],
+                "predictions": [f.predictions() for f in logs],
+                "loop": [f.loop_stats() for f in logs],
+                "aborted": [f.aborted for f in logs],
+                "loop_rate_hz": [f.loop_stats().get("rate_hz") for f in logs],
+            }
+        summary["conditions"] = conditions
+        if self.figures is not None:
+            summary["figures"] = [str(p) for p in self.figures]
+        return summary
+
+
+def _trial_line(c: str, i: int, seed: int, log, path: Path) -> str:
+    rs, ls = log.replan_stats(), log.loop_stats()
+    extra = f", loop {ls['rate_hz']:.0f} Hz ± {ls['jitter_ms_std']:.1f} ms" if ls else ""
+    trig = f"{log.trigger_t:.3f} s" if log.trigger_t is not None else "-"
+    acc = [r for r in log.replans if r.accepted]
+    pred = (
+        f"; last plan J {acc[-1].cost:.3f}, predicted {100 * acc[-1].predicted_error:.1f} cm"
+        if acc
+        else ""
+    )
+    return (
+        f"{c:>13} trial {i:2d} (seed {seed}): final error "
+        f"{100 * log.final_error:6.1f} cm{pred}; trigger {trig}; replans "
+        f"{rs['answered']}/{rs['requested']}, late {rs['late']}{extra}; log {path}"
+    )
+
+
+def fly(
+    mission: str = "perch.yaml",
+    *,
+    condition: str = "mission",
+    trials: int = 1,
+    seed: int = 0,
+    fast: bool = False,
+    plan_file: Path | None = None,
+    out: Path | None = None,
+    threads: int | None = 1,
+    echo: Callable[[str], None] = _echo_nothing,
+    note: Callable[[str], None] = _echo_nothing,
+) -> FlyReport:
+    """Fly the perch with the real-time NMPC, `trials` times per condition ("all": each of
+    flight.CONDITIONS). Each trial's line goes to `echo`, progress notes (planning, armed)
+    to `note`. A flight interrupted before launch is a CommandError; one interrupted or
+    aborted in the air ends the run and is the report's `failure`."""
+    m = load(mission, {})
+    from . import runtime
+
+    runtime.init("cpu", "f32", None if fast else 1)
+    from . import figures, flight, perching, recording, scenarios
+    from .controller import plan_is_finite
+    from .hardware import HardwareError
+
+    if m.backend == "hardware" and (trials > 1 or condition in ("all", "oracle")):
+        raise CommandError("--trials and --condition all/oracle are for backend: sim")
+    conds = (
+        list(flight.CONDITIONS)
+        if condition == "all"
+        else [m.condition if condition == "mission" else condition]
+    )
+    if any(c != "undisturbed" for c in conds) and m.disturbance is None:
+        raise CommandError(f"condition {conds[-1]}: mission {mission} has no disturbance section")
+    out_dir = out or LOG_DIR / f"fly-{run_stamp()}"
+    if out_dir.exists() and not out_dir.is_dir():
+        raise CommandError(f"--out {out_dir}: is a file; give a folder")
+    sim = scenarios.simulator_for(m)
+    hw: dict = {}
+    try:
+        if m.backend == "hardware":  # before planning: a missing port costs seconds
+            note("checking the relay and the motion capture ...")
+            try:
+                hw["link"], hw["mocap"] = flight.connect_hardware(m)
+            except HardwareError as err:
+                raise CommandError(f"cannot start the flight: {err}", 1) from None
+        if plan_file is not None:
+            plan0 = load_plan(plan_file)
+        else:
+            note("planning the perch before launch ...")
+            plan0 = flight.offline_plan(m, perching.PerchPlanner(sim, m.perch_settings()))
+            if not plan_is_finite(plan0):
+                raise CommandError(
+                    f"mission {mission}: the pre-launch plan is not finite (its rollouts "
+                    "diverge): check the glider and simulation sections"
+                )
+    except (KeyboardInterrupt, flight.FlightInterrupted) as err:
+        for part in hw.values():
+            part.close()
+        name = getattr(err, "signal_name", "Ctrl-C")
+        code = 130 if isinstance(err, KeyboardInterrupt) else 1
+        raise CommandError(f"interrupted ({name}) before launch: nothing was flown", code) from None
+    results: dict[str, list] = {c: [] for c in conds}
+    failure = None
+    for c in conds:
+        for i in range(trials):
+            log = flight.fly(
+                m,
+                condition=c,
+                seed=seed + i,
+                fast=fast,
+                plan=plan0,
+                threads=threads,
+                link=hw.get("link"),
+                mocap=hw.get("mocap"),
+                on_armed=note,
+            )
+            results[c].append(log)
+            path = out_dir / f"{c}-{i:02d}.rrd"
+            try:
+                rec = recording.open_recording(path, blueprint=recording.flight_blueprint())
+                recording.log_flight(rec, log, sim.glider_params, sim.layout)
+                recording.close_recording(rec)
+            except (OSError, RuntimeError) as err:
+                why = getattr(err, "strerror", None) or err
+                raise CommandError(f"--out {out_dir}: cannot write ({why})", 1) from None
+            echo(_trial_line(c, i, seed + i, log, path))
+            if log.aborted and (log.fatal or m.backend == "hardware"):
+                failure = log
+                break
+            if log.aborted:
+                echo(f"{'':>13} trial {i:2d} aborted: {log.aborted}")
+        if failure:
+            break
+    figs = None
+    if not failure:
+        target = np.asarray(m.planner.target_state)
+        figs = figures.experiment_figures(results, target, out_dir, "summary")
+    return FlyReport(mission, fast, trials, results, out_dir, figs, failure)
+
+
+# --- validate -------------------------------------------------------------------------------
+
+
+def _verdict(row) -> str:
+    """yes / NO for a checked case; a reported target says whether it is met."""
+    if row.gate:
+        return "yes" if row.ok else "NO"
+    return "target met" if row.ok else "target not met"
+
+
+@dataclass
+class TheoryReport:
+    """`vpm validate theory`: the table of cases, its figures and log."""
+
+    report: Any  # validation.TheoryReport
+    figures: list[Path]
+    log: Path
+
+    @property
+    def failed(self) -> list:
+        """The checked cases outside tolerance."""
+        return [r for r in self.report.rows if r.gate and not r.ok]
+
+    def summary(self) -> str:
+        rows = self.report.rows
+        lines = [
+            f"{'case':44} {'quantity':42} {'model':>10} {'reference':>10} {'error':>10} "
+            f"{'tolerance':>9}  pass"
+        ]
+        for r in rows:
+            lines.append(
+                f"{r.case:44} {r.quantity:42} {r.model:10.4g} {r.reference:10.4g} "
+                f"{r.error:+10.3g} {r.tolerance:9.3g}  {_verdict(r)}"
+            )
+        lines.append(
+            f"figures: {', '.join(map(str, self.figures))}\nlog: {rerun_command(self.log)}"
+        )
+        open_ = [r for r in rows if not r.gate and not r.ok]
+        if open_:
+            lines.append(f"{len(open_)} reported target(s) not met yet (README: validation)")
+        if not self.failed:
+            lines.append(f"all {sum(r.gate for r in rows)} checked cases within tolerance")
+        return "\n".join(lines)
+
+    def to_json(self) -> list[dict]:
+        """The rows (the --json file is a list, one object per case)."""
+        return [asdict(r) for r in self.report.rows]
+
+
+def validate_theory(out: Path | None = None) -> TheoryReport:
+    """Wagner, steady thin airfoil, Theodorsen plunge/pitch, vortex pair, Kelvin, convergence."""
+    from . import runtime
+
+    runtime.init("cpu", "f64")
+    from . import figures, recording, validation
+
+    rep = validation.run_theory()
+    out_dir = out or LOG_DIR / f"validate-{run_stamp()}"
+    try:
+        figs = figures.theory_figures(rep, out_dir, "theory")
+        rec = recording.open_recording(out_dir / "theory.rrd")
+    except OSError as err:
+        raise _cannot_write("--out", out_dir, err) from None
+    recording.log_theory(rec, rep)
+    recording.close_recording(rec)
+    return TheoryReport(rep, figs, out_dir / "theory.rrd")
+
+
+@dataclass
+class FlightCheckReport:
+    """`vpm validate flight`: measured body-z acceleration against the VPM and flat plate."""
+
+    comparisons: list  # flightcheck.Comparison, one per flight
+    pooled: dict
+    figure: Path
+    log: Path
+
+    def summary(self) -> str:
+        from .flightcheck import PAPER
+
+        lines = [
+            f"{'model':12} {'mean':>8} {'std':>8}   paper mean   paper std   [m/s²], n samples"
+        ]
+        for name, st in self.pooled.items():
+            lines.append(
+                f"{name:12} {st['mean']:+8.2f} {st['std']:8.2f}   {PAPER[name]['mean']:+10.1f} "
+                f"{PAPER[name]['std']:11.1f}   n = {st['n']}"
+            )
+        lines.append(f"figure: {self.figure}\nlog: {rerun_command(self.log)}")
+        return "\n".join(lines)
+
+    def to_json(self) -> dict:
+        from .flightcheck import PAPER
+
+        per = {c.source: c.stats() for c in self.comparisons}
+        return {"pooled": self.pooled, "per_flight": per, "paper": PAPER}
+
+
+def validate_flight(
+    logs: list[Path],
+    mission: str = "perch.yaml",
+    *,
+    dt: float | None = None,
+    window: int = 15,
+    out: Path | None = None,
+) -> FlightCheckReport:
+    """Body-z acceleration: measured against the VPM and the flat plate (paper §V-C)."""
+    m = load(mission, {} if dt is None else {"simulation.dt": dt})
+    from . import flightcheck as fc
+
+    trajs = []
+    for p in logs:
+        try:
+            if p.suffix.lower() == ".csv":
+                trajs.append(fc.read_csv(p, m.glider.elevator_rate_max))
+            else:
+                trajs.append(fc.read_recording(p))
+        except fc.FlightDataError as err:
+            raise CommandError(str(err)) from None
+    from . import runtime
+
+    runtime.init("cpu", "f64")
+    from . import figures, recording
+
+    try:
+        comps = [
+            fc.replay(t, m.glider.params(), m.model.params(), m.simulation.dt, window)
+            for t in trajs
+        ]
+    except fc.FlightDataError as err:
+        raise CommandError(str(err)) from None
+    pooled = fc.Comparison(
+        "all",
+        np.concatenate([c.t for c in comps]),
+        np.concatenate([c.measured for c in comps]),
+        np.concatenate([c.vpm for c in comps]),
+        np.concatenate([c.flat_plate for c in comps]),
+    ).stats()
+    if not all(math.isfinite(v) for st in pooled.values() for v in (st["mean"], st["std"])):
+        raise CommandError(
+            "the replay's statistics are not finite: the flight data are not a glider's"
+        )
+    out_dir = out or LOG_DIR / f"validate-{run_stamp()}"
+    try:
+        fig = figures.acceleration_error_figure(comps, out_dir / "flight-acceleration-errors.png")
+        rec = recording.open_recording(out_dir / "flight.rrd")
+    except OSError as err:
+        raise _cannot_write("--out", out_dir, err) from None
+    recording.log_flight_check(rec, comps)
+    recording.close_recording(rec)
+    return FlightCheckReport(comps, pooled, fig, out_dir / "flight.rrd")
+
+
+# --- missions -------------------------------------------------------------------------------
+
+
+@dataclass
+class ShippedMissions:
+    """`vpm missions`: the missions shipped with the package."""
+
+    paths: list[Path]
+
+    def summary(self) -> str:
+        return "\n".join(p.name for p in self.paths)
+
+    def to_json(self) -> dict:
+        return {"missions": [p.name for p in self.paths]}
+
+
+def list_missions() -> ShippedMissions:
+    from .missions import shipped_missions
+
+    return ShippedMissions(list(shipped_missions()))
+
+
+@dataclass
+class ShippedMission:
+    """`vpm missions show NAME`: one shipped mission's YAML."""
+
+    path: Path
+    text: str
+
+    def summary(self) -> str:
+        return self.text
+
+    def to_json(self) -> dict:
+        return {"name": self.path.name, "yaml": self.text}
+
+
+def show_mission(name: str) -> ShippedMission:
+    """A shipped mission by file name, with or without `.yaml`."""
+    from .missions import shipped_missions
+
+    found = {p.name: p for p in shipped_missions()}
+    p = found.get(name) or found.get(f"{name}.yaml")
+    if p is None:
+        raise CommandError(f"mission {name}: not shipped (shipped: {', '.join(found)})")
+    return ShippedMission(p, p.read_text(encoding="utf-8"))
