@@ -106,6 +106,28 @@ def _time_columns(times: np.ndarray) -> list[rr.TimeColumn]:
     ]
 
 
+def _series(
+    rec: rr.RecordingStream,
+    path: str,
+    indexes: list[rr.TimeColumn],
+    values: np.ndarray,
+    style: rr.SeriesLines | rr.SeriesPoints,
+) -> None:
+    """One scalar time series: its style once (static), then all its values in one batch."""
+    rec.log(path, style, static=True)
+    rec.send_columns(
+        path, indexes=indexes, columns=rr.Scalars.columns(scalars=np.asarray(values, float))
+    )
+
+
+def _vortex_colors(ccw: np.ndarray, disturbance: np.ndarray | bool) -> np.ndarray:
+    """(n, 3) uint8 colours of n vortices: red/blue by sense of rotation (`ccw`: Γ > 0),
+    green/orange for the disturbance's."""
+    ccw = np.asarray(ccw, bool)[:, None]
+    dist = np.broadcast_to(np.asarray(disturbance, bool), ccw.shape[:1])[:, None]
+    return np.where(dist, np.where(ccw, DIST_CCW, DIST_CW), np.where(ccw, CCW, CW)).astype(np.uint8)
+
+
 def log_glider(
     rec: rr.RecordingStream, run: Run, glider: GliderParams, layout: PlateLayout
 ) -> None:
@@ -138,7 +160,7 @@ def log_wake(rec: rr.RecordingStream, run: Run) -> None:
     w0, counts = wake.wake0, wake.count[0]
     live = np.arange(wake.x.shape[2] - w0)[None, :] < counts[:, None]
     pos = np.stack([wake.x[0, :, w0:][live], wake.z[0, :, w0:][live]], -1)
-    colors = np.where(wake.gamma[0, :, w0:][live][:, None] > 0, CCW, CW).astype(np.uint8)
+    colors = _vortex_colors(wake.gamma[0, :, w0:][live] > 0, False)
     rec.send_columns(
         f"{SCENE}/wake",
         indexes=idx,
@@ -150,7 +172,7 @@ def log_wake(rec: rr.RecordingStream, run: Run) -> None:
     if active.any():
         dpos = np.stack([wake.x[0, :, :w0][active], wake.z[0, :, :w0][active]], -1)
         plus = np.broadcast_to(np.arange(w0) % 2 == 0, active.shape)[active]
-        dcol = np.where(plus[:, None], DIST_CCW, DIST_CW).astype(np.uint8)
+        dcol = _vortex_colors(plus, True)
         rec.send_columns(
             f"{SCENE}/disturbance",
             indexes=idx,
@@ -178,11 +200,7 @@ def log_loads(rec: rr.RecordingStream, run: Run) -> None:
     }
     idx = _time_columns(run.times)
     for name, v in values.items():
-        path = f"{PLOTS}/{name}"
-        rec.log(path, rr.SeriesLines(names=f"{name} [{SERIES[name]}]"), static=True)
-        rec.send_columns(
-            path, indexes=idx, columns=rr.Scalars.columns(scalars=np.asarray(v, float))
-        )
+        _series(rec, f"{PLOTS}/{name}", idx, v, rr.SeriesLines(names=f"{name} [{SERIES[name]}]"))
 
 
 def log_run(rec: rr.RecordingStream, run: Run, glider: GliderParams, layout: PlateLayout) -> None:
@@ -241,15 +259,10 @@ def log_plan(
         "fit_residual": plan.fit_residual,
     }
     for name, v in series.items():
-        rec.log(f"{PLOTS}/plan/{name}", rr.SeriesLines(names=name), static=True)
-        rec.send_columns(f"{PLOTS}/plan/{name}", indexes=idx, columns=rr.Scalars.columns(scalars=v))
+        _series(rec, f"{PLOTS}/plan/{name}", idx, v, rr.SeriesLines(names=name))
     costs = np.asarray(plan.cost_history, float)
-    rec.log(f"{PLOTS}/plan/cost", rr.SeriesLines(names="terminal cost J"), static=True)
-    rec.send_columns(
-        f"{PLOTS}/plan/cost",
-        indexes=[rr.TimeColumn("iteration", sequence=np.arange(len(costs)))],
-        columns=rr.Scalars.columns(scalars=costs),
-    )
+    iteration = [rr.TimeColumn("iteration", sequence=np.arange(len(costs)))]
+    _series(rec, f"{PLOTS}/plan/cost", iteration, costs, rr.SeriesLines(names="terminal cost J"))
 
 
 SWEEP_COLORS = {"open loop": (120, 120, 120), "LS-TVLQR": (30, 120, 220), "FD-TVLQR": (220, 80, 30)}
@@ -268,9 +281,8 @@ def log_sweep(rec: rr.RecordingStream, sweep) -> None:
             static=True,
         )
         for what, values in (("cost", sweep.cost[name]), ("position_error_m", sweep.error[name])):
-            path = f"{PLOTS}/sweep/{what}/{key}"
-            rec.log(path, rr.SeriesLines(names=name, colors=[col]), static=True)
-            rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=values))
+            style = rr.SeriesLines(names=name, colors=[col])
+            _series(rec, f"{PLOTS}/sweep/{what}/{key}", idx, values, style)
 
 
 def flight_blueprint() -> rrb.Blueprint:
@@ -299,12 +311,37 @@ def log_flight(rec: rr.RecordingStream, flight, glider: GliderParams, layout: Pl
     est = np.asarray(flight.estimate)
     flown = np.asarray(flight.truth) if flight.truth else est
     idx = _time_columns(t)
+    log_flown_glider(rec, idx, flown, glider, layout)
+    log_paths(rec, flown, est, flight.target)
+    if flight.wake:
+        log_model_wake(rec, flight.wake)
+    log_replans(rec, flight.replans)
+    log_state(rec, idx, est, np.asarray(flight.reference), flown if flight.truth else None)
+    if flight.mocap:
+        log_mocap(rec, np.array(flight.mocap))
+    log_elevator(rec, idx, flight.phi_cmd, flight.u)
+    log_replan_latency(rec, flight.replans)
+    log_pressure(rec, flight.pressure, flight.trigger_t)
+
+
+def log_flown_glider(
+    rec: rr.RecordingStream,
+    idx: list[rr.TimeColumn],
+    flown: np.ndarray,
+    glider: GliderParams,
+    layout: PlateLayout,
+) -> None:
+    """`world/glider/*`: wing, body and elevator of the flown states (T, 7) at every step."""
     for name, seg in surfaces(flown, glider, layout).items():
         rec.send_columns(
             f"{SCENE}/glider/{name}",
             indexes=idx,
-            columns=rr.LineStrips3D.columns(strips=list(_xyz(seg))).partition([1] * len(t)),
+            columns=rr.LineStrips3D.columns(strips=list(_xyz(seg))).partition([1] * len(flown)),
         )
+
+
+def log_paths(rec: rr.RecordingStream, flown: np.ndarray, est: np.ndarray, target) -> None:
+    """`world/path/{flown,estimate}` and the perch `world/perch`, static."""
     rec.log(
         f"{SCENE}/path/flown",
         rr.LineStrips3D([_xyz(flown[:, [X, Z]])], colors=[(0, 0, 0)]),
@@ -315,41 +352,42 @@ def log_flight(rec: rr.RecordingStream, flight, glider: GliderParams, layout: Pl
         rr.LineStrips3D([_xyz(est[:, [X, Z]])], colors=[(240, 150, 0)]),
         static=True,
     )
-    tgt = flight.target
     rec.log(
         f"{SCENE}/perch",
-        rr.Points3D([[tgt[X], 0, tgt[Z]]], radii=0.03, colors=[(0, 160, 0)]),
+        rr.Points3D([[target[X], 0, target[Z]]], radii=0.03, colors=[(0, 160, 0)]),
         static=True,
     )
-    if flight.wake:
-        wt = np.array([w[0] for w in flight.wake])
-        counts, pos, cols, radii = [], [], [], []
-        for _, v, active in flight.wake:
-            n_dist = 2 * len(active)
-            keep = np.ones(v.shape[1], bool)
-            keep[:n_dist] = np.repeat(active != 0, 2)
-            xs, zs, gs = v[0, keep], v[1, keep], v[2, keep]
-            is_dist = np.arange(v.shape[1])[keep] < n_dist
-            counts.append(keep.sum())
-            pos.append(np.stack([xs, zs], -1))
-            cols.append(
-                np.where(
-                    is_dist[:, None],
-                    np.where(gs[:, None] > 0, DIST_CCW, DIST_CW),
-                    np.where(gs[:, None] > 0, CCW, CW),
-                )
-            )
-            radii.append(np.where(is_dist, 0.015, 0.004))
-        rec.send_columns(
-            f"{SCENE}/model_wake",
-            indexes=_time_columns(wt),
-            columns=rr.Points3D.columns(
-                positions=_xyz(np.concatenate(pos)),
-                colors=np.concatenate(cols).astype(np.uint8),
-                radii=np.concatenate(radii),
-            ).partition(counts),
-        )
-    for r in flight.replans:
+
+
+def log_model_wake(rec: rr.RecordingStream, wake: list) -> None:
+    """`world/model_wake`: the controller's vortices at each snapshot (t, (3, n) x/z/Γ,
+    disturbance pairs active), the fired disturbance pairs first."""
+    wt = np.array([w[0] for w in wake])
+    counts, pos, cols, radii = [], [], [], []
+    for _, v, active in wake:
+        n_dist = 2 * len(active)
+        keep = np.ones(v.shape[1], bool)
+        keep[:n_dist] = np.repeat(active != 0, 2)
+        xs, zs, gs = v[0, keep], v[1, keep], v[2, keep]
+        is_dist = np.arange(v.shape[1])[keep] < n_dist
+        counts.append(keep.sum())
+        pos.append(np.stack([xs, zs], -1))
+        cols.append(_vortex_colors(gs > 0, is_dist))
+        radii.append(np.where(is_dist, 0.015, 0.004))
+    rec.send_columns(
+        f"{SCENE}/model_wake",
+        indexes=_time_columns(wt),
+        columns=rr.Points3D.columns(
+            positions=_xyz(np.concatenate(pos)),
+            colors=np.concatenate(cols),
+            radii=np.concatenate(radii),
+        ).partition(counts),
+    )
+
+
+def log_replans(rec: rr.RecordingStream, replans: list) -> None:
+    """`world/replans/NNN` (grey when late) and `world/projected/NNN`, at each reply."""
+    for r in replans:
         if r.nominal is None:
             continue
         rec.set_time("time", duration=r.t_reply)
@@ -362,53 +400,63 @@ def log_flight(rec: rr.RecordingStream, flight, glider: GliderParams, layout: Pl
             f"{SCENE}/projected/{r.id:03d}",
             rr.Points3D([_xyz(r.projected[-1, [X, Z]])], colors=[(220, 30, 30)], radii=0.01),
         )
-    ref = np.asarray(flight.reference)
-    names = ["x", "z", "theta", "phi", "x_dot", "z_dot", "theta_dot"]
-    for i, name in enumerate(names):
+
+
+STATE_NAMES = ["x", "z", "theta", "phi", "x_dot", "z_dot", "theta_dot"]
+
+
+def log_state(
+    rec: rr.RecordingStream,
+    idx: list[rr.TimeColumn],
+    est: np.ndarray,
+    ref: np.ndarray,
+    truth: np.ndarray | None,
+) -> None:
+    """`plots/state/NAME/{estimate,reference,truth}`: each state against the reference."""
+    for i, name in enumerate(STATE_NAMES):
         for kind, series in (("estimate", est[:, i]), ("reference", ref[:, i])):
-            path = f"{PLOTS}/state/{name}/{kind}"
-            rec.log(path, rr.SeriesLines(names=f"{name} {kind}"), static=True)
-            rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=series))
-        if flight.truth:
-            path = f"{PLOTS}/state/{name}/truth"
-            rec.log(path, rr.SeriesLines(names=f"{name} truth"), static=True)
-            rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=flown[:, i]))
-    if flight.mocap:
-        mt, mx, mz, mth = np.array(flight.mocap).T
-        for name, v in (("x", mx), ("z", mz), ("theta", mth)):
-            rec.log(f"{PLOTS}/mocap/{name}", rr.SeriesPoints(names=f"mocap {name}"), static=True)
-            rec.send_columns(
-                f"{PLOTS}/mocap/{name}",
-                indexes=_time_columns(mt),
-                columns=rr.Scalars.columns(scalars=v),
-            )
-    for name, series in (("command_deg", np.degrees(flight.phi_cmd)), ("rate_cmd", flight.u)):
-        rec.log(f"{PLOTS}/elevator/{name}", rr.SeriesLines(names=name), static=True)
-        rec.send_columns(
-            f"{PLOTS}/elevator/{name}",
-            indexes=idx,
-            columns=rr.Scalars.columns(scalars=np.asarray(series, float)),
-        )
-    done = [r for r in flight.replans if r.compute_s is not None]
+            style = rr.SeriesLines(names=f"{name} {kind}")
+            _series(rec, f"{PLOTS}/state/{name}/{kind}", idx, series, style)
+        if truth is not None:
+            style = rr.SeriesLines(names=f"{name} truth")
+            _series(rec, f"{PLOTS}/state/{name}/truth", idx, truth[:, i], style)
+
+
+def log_mocap(rec: rr.RecordingStream, mocap: np.ndarray) -> None:
+    """`plots/mocap/{x,z,theta}`: the motion capture's samples (n, 4) t/x/z/θ as points."""
+    mt, mx, mz, mth = mocap.T
+    for name, v in (("x", mx), ("z", mz), ("theta", mth)):
+        style = rr.SeriesPoints(names=f"mocap {name}")
+        _series(rec, f"{PLOTS}/mocap/{name}", _time_columns(mt), v, style)
+
+
+def log_elevator(rec: rr.RecordingStream, idx: list[rr.TimeColumn], phi_cmd, rate_cmd) -> None:
+    """`plots/elevator/{command_deg,rate_cmd}`: the commanded angle [deg] and rate [rad/s]."""
+    for name, series in (("command_deg", np.degrees(phi_cmd)), ("rate_cmd", rate_cmd)):
+        _series(rec, f"{PLOTS}/elevator/{name}", idx, series, rr.SeriesLines(names=name))
+
+
+def log_replan_latency(rec: rr.RecordingStream, replans: list) -> None:
+    """`plots/replan/compute_ms`: each answered replan's compute time, at its request."""
+    done = [r for r in replans if r.compute_s is not None]
     if done:
-        rec.log(
-            f"{PLOTS}/replan/compute_ms", rr.SeriesPoints(names="replan compute [ms]"), static=True
-        )
-        rec.send_columns(
+        _series(
+            rec,
             f"{PLOTS}/replan/compute_ms",
-            indexes=_time_columns(np.array([r.t_request for r in done])),
-            columns=rr.Scalars.columns(scalars=np.array([1e3 * r.compute_s for r in done])),
+            _time_columns(np.array([r.t_request for r in done])),
+            np.array([1e3 * r.compute_s for r in done]),
+            rr.SeriesPoints(names="replan compute [ms]"),
         )
-    if flight.pressure:
-        pt, pp = np.array(flight.pressure).T
-        rec.log(f"{PLOTS}/pressure/pa", rr.SeriesLines(names="pressure [Pa]"), static=True)
-        rec.send_columns(
-            f"{PLOTS}/pressure/pa",
-            indexes=_time_columns(pt),
-            columns=rr.Scalars.columns(scalars=pp),
-        )
-    if flight.trigger_t is not None:
-        rec.set_time("time", duration=flight.trigger_t)
+
+
+def log_pressure(rec: rr.RecordingStream, pressure: list, trigger_t: float | None) -> None:
+    """`plots/pressure/pa` (the sensor's signal) and `plots/pressure/trigger` when it fired."""
+    if pressure:
+        pt, pp = np.array(pressure).T
+        style = rr.SeriesLines(names="pressure [Pa]")
+        _series(rec, f"{PLOTS}/pressure/pa", _time_columns(pt), pp, style)
+    if trigger_t is not None:
+        rec.set_time("time", duration=trigger_t)
         rec.log(f"{PLOTS}/pressure/trigger", rr.TextLog("pressure trigger: ring injected"))
 
 
@@ -416,20 +464,14 @@ def log_theory(rec: rr.RecordingStream, report) -> None:
     """Wagner (against s, timeline `s_milli`) and Theodorsen (against k, `k_milli`)."""
     w = report.wagner
     for name, s, v in (("model", w["s"], w["model"]), ("wagner", w["s_phi"], w["phi"])):
-        path = f"{PLOTS}/wagner/{name}"
-        rec.log(path, rr.SeriesLines(names=name), static=True)
-        rec.send_columns(
-            path,
-            indexes=[rr.TimeColumn("s_milli", sequence=np.round(s * 1000))],
-            columns=rr.Scalars.columns(scalars=np.asarray(v, float)),
-        )
+        idx = [rr.TimeColumn("s_milli", sequence=np.round(s * 1000))]
+        _series(rec, f"{PLOTS}/wagner/{name}", idx, v, rr.SeriesLines(names=name))
     for motion, th in report.theodorsen.items():
         idx = [rr.TimeColumn("k_milli", sequence=np.round(th["k"] * 1000).astype(int))]
         for name, z in (("model", th["model"]), ("theodorsen", th["reference"])):
             for what, v in (("amplitude", np.abs(z)), ("phase_deg", np.degrees(np.angle(z)))):
-                path = f"{PLOTS}/theodorsen/{motion}/{what}/{name}"
-                rec.log(path, rr.SeriesPoints(names=f"{motion} {what} {name}"), static=True)
-                rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=v))
+                style = rr.SeriesPoints(names=f"{motion} {what} {name}")
+                _series(rec, f"{PLOTS}/theodorsen/{motion}/{what}/{name}", idx, v, style)
 
 
 def log_flight_check(rec: rr.RecordingStream, comparisons) -> None:
@@ -438,5 +480,4 @@ def log_flight_check(rec: rr.RecordingStream, comparisons) -> None:
         idx = _time_columns(c.t)
         for name, v in (("measured", c.measured), ("vpm", c.vpm), ("flat_plate", c.flat_plate)):
             path = f"{PLOTS}/flight_{i:02d}/body_z_acceleration/{name}"
-            rec.log(path, rr.SeriesLines(names=name), static=True)
-            rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=v))
+            _series(rec, path, idx, v, rr.SeriesLines(names=name))
