@@ -286,7 +286,7 @@ def test_elevator_integrates_over_the_measured_frame_interval():
     m = _mission("perch.yaml")
     sim = scenarios.simulator_for(m)
     plan = flight.offline_plan(m, perching.PerchPlanner(sim, m.perch_settings()))
-    world = SimWorld(m, np.random.default_rng(0), disturbed=False)
+    world = SimWorld(m.world_setup(), np.random.default_rng(0), disturbed=False)
     world.relay.announce()
     link = RelayLink(m.hardware.relay.config(world.relay.path))
     link.open()

@@ -102,6 +102,7 @@ def test_every_sections_defaults_are_its_dataclasses():
     from vpm_taichi.hardware import ElevatorCalibration, MocapConfig, RelayConfig
     from vpm_taichi.mppi import MPPIConfig
     from vpm_taichi.perching import PerchSettings, PolicySettings
+    from vpm_taichi.sitl import WorldConfig
 
     m = Mission()
     assert m.glider.params() == GliderParams()
@@ -114,6 +115,19 @@ def test_every_sections_defaults_are_its_dataclasses():
     assert m.hardware.relay.config() == RelayConfig()
     assert m.hardware.relay.calibration() == ElevatorCalibration()
     assert m.hardware.mocap.config() == MocapConfig()
+    assert m.sitl.config() == WorldConfig()
+
+
+def test_the_simulated_world_is_built_from_settings_not_the_mission():
+    """`Mission.world_setup` is the one conversion; `ideal` resolves into the world's values."""
+    m = load_mission("perch_disturbed.yaml")
+    w = m.world_setup()
+    assert w.glider == m.glider.params() and w.vpm == m.model.params()
+    assert w.cannon.ring == m.disturbance.ring() and w.cannon.inject_time == 0.05
+    assert w.cannon.sensor_facing == pytest.approx(-math.pi / 2)
+    ideal = parse_mission({"simulation": {"dt": 0.01}, "sitl": {"ideal": True}}).world_setup()
+    assert ideal.config.truth_dt == 0.01 and ideal.config.link_latency_s == 0.0
+    assert load_mission("perch.yaml").world_setup().cannon is None
 
 
 def test_replans_take_the_controllers_sample_counts_and_the_process_gets_built_settings():

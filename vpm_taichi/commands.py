@@ -25,7 +25,6 @@ from typing import Any
 import numpy as np
 
 LOG_DIR = Path("logs")
-CONDITION_CHOICES = ("mission", "undisturbed", "uncompensated", "compensated", "oracle", "all")
 
 
 class CommandError(Exception):
@@ -537,7 +536,15 @@ def characterize(
     from .sitl import characterize_ring
 
     try:
-        return RingCharacterization(characterize_ring(m, shots=max(trials, 5), seed=seed))
+        return RingCharacterization(
+            characterize_ring(
+                m.world_setup(),
+                m.controller.trigger_threshold_pa,
+                m.controller.trigger_baseline_tau_s,
+                shots=max(trials, 5),
+                seed=seed,
+            )
+        )
     except ValueError as err:
         raise CommandError(str(err)) from None
 

@@ -175,7 +175,9 @@ def fly(
     rng = np.random.default_rng(seed)
     if condition == ORACLE and m.backend != "sim":
         raise ValueError("condition oracle needs backend: sim (it reads the simulated ring)")
-    world = SimWorld(m, rng, disturbed=condition != "undisturbed") if m.backend == "sim" else None
+    world = None
+    if m.backend == "sim":
+        world = SimWorld(m.world_setup(), rng, disturbed=condition != "undisturbed")
     log.hardware_reader = False
     port = world.relay.path if world is not None else m.hardware.relay.port
     opened = link is not None

@@ -32,6 +32,7 @@ from .hardware import ElevatorCalibration, MocapConfig, RelayConfig
 from .model import Ring, VPMParams
 from .mppi import MPPIConfig
 from .perching import PerchSettings, PolicySettings
+from .sitl import RingCannon, WorldConfig, WorldSetup
 
 # The defaults, each written once: in the dataclass a section builds.
 _GLIDER = GliderParams()
@@ -43,6 +44,7 @@ _CONTROLLER = ControllerConfig()
 _RELAY = RelayConfig()
 _CAL = ElevatorCalibration()
 _MOCAP = MocapConfig()
+_WORLD = WorldConfig()
 
 #: The shipped missions: package data (the top-level missions/ of the source tree links here).
 MISSIONS_DIR = Path(__file__).resolve().parent / "missions_data"
@@ -356,14 +358,18 @@ class SitlSection(_Strict):
     given, follow the world's. Set one key beside it to switch that imperfection on alone."""
 
     ideal: bool = False
-    truth_dt: Annotated[float, Field(gt=0, le=0.1)] = 0.005
-    launch_std: Weights7 = (0.02, 0.02, 0.02, 0.0, 0.15, 0.1, 0.1)
-    mocap_noise_m: Annotated[float, Field(ge=0)] = 5e-4
-    mocap_noise_rad: Annotated[float, Field(ge=0)] = 3e-3
-    mocap_latency_s: Annotated[float, Field(ge=0, le=0.5)] = 0.008
-    link_latency_s: Annotated[float, Field(ge=0, le=0.5)] = 0.03
-    operator_jitter_s: Annotated[float, Field(ge=0, le=1)] = 0.05
-    pressure_noise_pa: Annotated[float, Field(ge=0)] = 1.0
+    truth_dt: Annotated[float, Field(gt=0, le=0.1)] = _WORLD.truth_dt
+    launch_std: Weights7 = _WORLD.launch_std
+    mocap_noise_m: Annotated[float, Field(ge=0)] = _WORLD.mocap_noise_m
+    mocap_noise_rad: Annotated[float, Field(ge=0)] = _WORLD.mocap_noise_rad
+    mocap_latency_s: Annotated[float, Field(ge=0, le=0.5)] = _WORLD.mocap_latency_s
+    link_latency_s: Annotated[float, Field(ge=0, le=0.5)] = _WORLD.link_latency_s
+    operator_jitter_s: Annotated[float, Field(ge=0, le=1)] = _WORLD.operator_jitter_s
+    pressure_noise_pa: Annotated[float, Field(ge=0)] = _WORLD.pressure_noise_pa
+
+    def config(self) -> WorldConfig:
+        """The world's imperfections (`ideal` is already resolved into them)."""
+        return WorldConfig(**self.model_dump(exclude={"ideal"}))
 
 
 class Mission(_Strict):
@@ -432,6 +438,27 @@ class Mission(_Strict):
             self.perch_settings(),
             mppi=self.planner.mppi(c.replan_samples),
             policy=self.policy.settings(c.replan_fit_samples),
+        )
+
+    def world_setup(self) -> WorldSetup:
+        """What the simulated world of `backend: sim` is built from."""
+        d, relay = self.disturbance, self.hardware.relay
+        cannon = None
+        if d is not None:
+            cannon = RingCannon(
+                ring=d.ring(),
+                inject_time=d.inject_time,
+                sensor_position=tuple(d.sensor_position),
+                sensor_facing=math.radians(d.sensor_facing_deg),
+            )
+        return WorldSetup(
+            glider=self.glider.params(),
+            vpm=self.model.params(),
+            config=self.sitl.config(),
+            launch_state=tuple(self.simulation.initial_state),
+            calibration=relay.calibration(),
+            elevator_channel=relay.elevator_channel,
+            cannon=cannon,
         )
 
     def planner_setup(self) -> PlannerSetup:

@@ -20,12 +20,51 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import numpy_model
-from .glider import PHI, THETA, X, Z
+from .glider import PHI, THETA, GliderParams, X, Z
 from .hardware import ElevatorCalibration
-from .missions import Mission
-from .model import Ring
+from .model import Ring, VPMParams
 from .protocol import CHANNELS, FrameDecoder, ProtocolError, encode_pressure
 from .rollout import Simulator
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """The simulated world's imperfections (mission section `sitl:`): the truth's Δt [s], the
+    launch variation σ per state, mocap noise [m, rad] and latency [s], the link latency [s],
+    the operator's firing jitter [s] and the pressure sensor's noise [Pa]."""
+
+    truth_dt: float = 0.005
+    launch_std: tuple[float, ...] = (0.02, 0.02, 0.02, 0.0, 0.15, 0.1, 0.1)
+    mocap_noise_m: float = 5e-4
+    mocap_noise_rad: float = 3e-3
+    mocap_latency_s: float = 0.008
+    link_latency_s: float = 0.03
+    operator_jitter_s: float = 0.05
+    pressure_noise_pa: float = 1.0
+
+
+@dataclass(frozen=True)
+class RingCannon:
+    """The ring the operator fires at `inject_time` [s] (nominal), and the pressure sensor in
+    its path at `sensor_position` [m], its outward normal along `sensor_facing` [rad]."""
+
+    ring: Ring
+    inject_time: float
+    sensor_position: tuple[float, float]
+    sensor_facing: float
+
+
+@dataclass(frozen=True)
+class WorldSetup:
+    """What the simulated world is built from (`Mission.world_setup`)."""
+
+    glider: GliderParams
+    vpm: VPMParams
+    config: WorldConfig
+    launch_state: tuple[float, ...]  # the nominal launch, x_g0
+    calibration: ElevatorCalibration
+    elevator_channel: int
+    cannon: RingCannon | None = None
 
 
 class SimRelay:
@@ -110,26 +149,25 @@ class RingShot:
 
 
 class SimWorld:
-    def __init__(self, mission: Mission, rng: np.random.Generator, disturbed: bool) -> None:
-        self.mission = mission
-        g, s = mission.glider.params(), mission.sitl
-        self.truth = Simulator(g, mission.model.params(), s.truth_dt)
-        self.x0 = np.asarray(mission.simulation.initial_state, float) + rng.normal(
-            0.0, 1.0, 7
-        ) * np.asarray(s.launch_std)
+    def __init__(self, setup: WorldSetup, rng: np.random.Generator, disturbed: bool) -> None:
+        self.setup = setup
+        g, s = setup.glider, setup.config
+        self.truth = Simulator(g, setup.vpm, s.truth_dt)
+        self.x0 = np.asarray(setup.launch_state, float) + rng.normal(0.0, 1.0, 7) * np.asarray(
+            s.launch_std
+        )
         self.state = self.truth.initial_state(self.x0)
         self.t = 0.0
         self.rng = rng
         self.rate_max = g.elevator_rate_max
         self.history = [(0.0, self.state.glider[0].copy())]
         self.history_t = [0.0]
-        rel = mission.hardware.relay
-        self.relay = SimRelay(rel.calibration(), s.link_latency_s, rel.elevator_channel)
-        d = mission.disturbance
+        self.relay = SimRelay(setup.calibration, s.link_latency_s, setup.elevator_channel)
+        c = setup.cannon
         self.ring = None
-        if disturbed and d is not None:
-            t_fire = max(0.0, d.inject_time + rng.normal(0.0, s.operator_jitter_s))
-            self.ring = RingShot(t_fire, d.ring())
+        if disturbed and c is not None:
+            t_fire = max(0.0, c.inject_time + rng.normal(0.0, s.operator_jitter_s))
+            self.ring = RingShot(t_fire, c.ring)
         self.fired = False
 
     def advance(self, t_to: float) -> None:
@@ -160,48 +198,49 @@ class SimWorld:
 
     def mocap(self, t: float) -> tuple[float, float, float]:
         """The pose mocap reports at t: the truth `latency` earlier, with noise."""
-        s = self.mission.sitl
+        s = self.setup.config
         x = self.truth_at(t - s.mocap_latency_s)
         n = self.rng.normal(0.0, 1.0, 3) * [s.mocap_noise_m, s.mocap_noise_m, s.mocap_noise_rad]
         return float(x[X] + n[0]), float(x[Z] + n[1]), float(x[THETA] + n[2])
 
     def pressure(self) -> float:
         """Stagnation pressure ½ρ max(0, −u·n)² of the free-vortex flow at the sensor [Pa]."""
-        d = self.mission.disturbance
-        if d is None:
-            return float(self.rng.normal(0.0, self.mission.sitl.pressure_noise_pa))
-        p = np.array([[d.sensor_position]], self.state.vortices.dtype)
+        c, noise_pa = self.setup.cannon, self.setup.config.pressure_noise_pa
+        if c is None:
+            return float(self.rng.normal(0.0, noise_pa))
+        p = np.array([[c.sensor_position]], self.state.vortices.dtype)
         u = numpy_model.free_velocity(p, self.state.vortices)[0, 0]
-        facing = math.radians(d.sensor_facing_deg)
-        towards = -(u[0] * math.cos(facing) + u[1] * math.sin(facing))
-        rho = self.mission.glider.air_density
-        noise = self.rng.normal(0.0, self.mission.sitl.pressure_noise_pa)
+        towards = -(u[0] * math.cos(c.sensor_facing) + u[1] * math.sin(c.sensor_facing))
+        rho = self.setup.glider.air_density
+        noise = self.rng.normal(0.0, noise_pa)
         return float(0.5 * rho * max(towards, 0.0) ** 2 + noise)
 
     def close(self) -> None:
         self.relay.close()
 
 
-def characterize_ring(mission: Mission, shots: int = 5, seed: int = 0) -> dict:
+def characterize_ring(
+    setup: WorldSetup, trigger_pa: float, trigger_tau_s: float, shots: int = 5, seed: int = 0
+) -> dict:
     """The offline characterization of paper §V-A, in the simulated world: fire the ring
     `shots` times, trigger on the simulated sensor at 100 Hz as in flight, and average where
     the pair's centre was relative to the sensor at the trigger."""
     from .hardware import PressureTrigger
 
-    d, c = mission.disturbance, mission.controller
-    if d is None:
+    if setup.cannon is None:
         raise ValueError("the mission has no disturbance to characterize")
+    sensor = np.asarray(setup.cannon.sensor_position)
     offsets = []
     for i in range(shots):
-        world = SimWorld(mission, np.random.default_rng(seed + i), disturbed=True)
-        trig = PressureTrigger(c.trigger_threshold_pa, c.trigger_baseline_tau_s)
+        world = SimWorld(setup, np.random.default_rng(seed + i), disturbed=True)
+        trig = PressureTrigger(trigger_pa, trigger_tau_s)
         t = 0.0
         while t < world.ring.t_fire + 2.0:
             world.advance(t)
             if trig.update(t, world.pressure()):
                 v = world.state.vortices[0]
                 centre = v[:2, :2].mean(axis=1)
-                offsets.append(centre - np.asarray(d.sensor_position))
+                offsets.append(centre - sensor)
                 break
             t += 0.01
         world.close()
