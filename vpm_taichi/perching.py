@@ -379,11 +379,6 @@ def sweep_initial_speed(
     return out
 
 
-def settings_from(mission) -> PerchSettings:
-    """The perch settings of a `missions.Mission` (built there: `Mission.perch_settings`)."""
-    return mission.perch_settings()
-
-
 def ring_from(disturbance, dt: float, start_time: float = 0.0) -> RingEvent | None:
     """The mission's ring as an event relative to a plan starting at `start_time` [s]."""
     if disturbance is None:
