@@ -105,8 +105,9 @@ def solve_surface(k_moved, k_base, rhs, row0, rhs0, min_det_ratio):
     if min_det_ratio is not None:
         kb, _ = with_row0(k_base, rhs, row0, rhs0)
         moved = np.abs(np.linalg.det(km) / np.linalg.det(kb)) >= min_det_ratio
-        gam_base = np.linalg.solve(kb, b[..., None])[..., 0]
-        gam = np.where(moved[:, None], gam, gam_base)
+        back = ~moved  # only these fall back to the fixed offsets
+        if back.any():
+            gam[back] = np.linalg.solve(kb[back], b[back, :, None])[..., 0]
     return gam, moved
 
 
