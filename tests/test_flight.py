@@ -187,6 +187,21 @@ def test_oracle_condition_injects_the_true_ring_when_fired():
     assert log.trigger_t > log.injected_t  # the sensor only hears it later
 
 
+def test_the_sensor_hears_a_ring_fired_at_launch_at_once():
+    """The trigger's baseline is set on the launcher, so a ring fired at launch 0.3 m from the
+    sensor is heard within a few readings, not after a warm-up in flight."""
+    m = _mission(
+        sitl={"operator_jitter_s": 0.0},
+        disturbance={**load_mission("perch_disturbed.yaml").disturbance.model_dump(),
+                     "inject_time": 0.0, "center": [2.5, -2.3]},
+    )  # fmt: skip
+    sim = scenarios.simulator_for(m)
+    plan = flight.offline_plan(m, perching.PerchPlanner(sim, m.perch_settings()))
+    log = flight.fly(m, condition="uncompensated", seed=0, fast=True, plan=plan, record_wake=False)
+    assert log.ring_fired_t == 0.0 and log.trigger_t is not None
+    assert log.trigger_t <= 0.05
+
+
 FAULT_RUN = """
 import os, signal, subprocess, sys, time
 fault, mission, out, js = sys.argv[1:5]
@@ -305,3 +320,29 @@ def test_elevator_integrates_over_the_measured_frame_interval():
     assert steps[:4] == pytest.approx(np.full(4, rate / 240), rel=1e-9)  # saturated: at it
     link.close()
     world.close()
+
+
+def test_characterization_recovers_the_rings_speed_circulation_and_trigger_offset():
+    """Paper §V-A in SITL: two sensors 2 m apart give the speed, the trigger sensor's peak
+    gives Γ, and the offset at the trigger is where the pair's axial flow first exceeds the
+    threshold, u(s) = Γh/(π√(a⁴ + (s² + h²)²)) with ½ρu² = 15 Pa, at most one reading later."""
+    import math
+
+    from vpm_taichi.model import ring_pair
+    from vpm_taichi.sitl import characterize_ring
+
+    data = load_mission("perch_disturbed.yaml").model_dump()
+    data["disturbance"].update(ring_model="kelvin_ring", core_radius=0.021, speed=6.0)
+    m = parse_mission(data)
+    ring = m.disturbance.ring()
+    gamma = ring_pair(ring.model, ring.cut, ring.speed, ring.separation, ring.core_radius)[0]
+    ch = characterize_ring(m.world_setup(), 15.0, 1.0, shots=3)
+    assert ch["shots"] == 3
+    assert ch["speed"] == pytest.approx(6.0, rel=0.02)
+    assert ch["circulation"] == pytest.approx(gamma, rel=0.03)
+    h, a, rho = ring.separation / 2, ring.core_radius, m.glider.air_density
+    u_t = math.sqrt(2 * 15.0 / rho)
+    s_star = math.sqrt(math.sqrt((gamma * h / (math.pi * u_t)) ** 2 - a**4) - h**2)
+    ahead = -ch["offset_from_sensor"][1]  # the ring travels up, towards the sensor
+    assert s_star - 6.0 * 0.01 - 0.01 <= ahead <= s_star + 1e-3
+    assert abs(ch["offset_from_sensor"][0]) < 1e-3

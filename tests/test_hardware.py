@@ -129,6 +129,18 @@ def test_pressure_trigger_fires_once_above_the_running_baseline():
     assert fired == [pytest.approx(2.01, abs=0.011)]
 
 
+def test_pressure_trigger_is_armed_at_launch_by_readings_before_it():
+    """Readings on the launcher build the baseline but never fire; the first reading in flight
+    over threshold fires (without them the 10-reading warm-up would blind it for 0.1 s)."""
+    armed, cold = PressureTrigger(15.0, 1.0), PressureTrigger(15.0, 1.0)
+    for i in range(100):
+        armed.settle(-1.0 + 0.01 * i, 100.0 + (30.0 if i == 50 else 0.0))  # a gust on the ground
+    assert armed.fired_at is None and armed.baseline == pytest.approx(100.0, abs=0.5)
+    flight = [(0.01 * k, 100.0 + (20.0 if k >= 2 else 0.0)) for k in range(12)]
+    assert [t for t, p in flight if armed.update(t, p)] == [pytest.approx(0.02)]
+    assert [t for t, p in flight if cold.update(t, p)] == [pytest.approx(0.10)]
+
+
 def test_mocap_mock_backend_pose_and_axis_mapping():
     half = math.radians(30) / 2  # 30° nose-up about the mocap's -y (x forward, z up)
     body = f"glider(1.5,0.2,-0.4,{math.cos(half)},0,{-math.sin(half)},0)"

@@ -508,17 +508,29 @@ def plan(
 
 @dataclass
 class RingCharacterization:
-    """`vpm fly --characterize`: where the ring's centre was at the trigger."""
+    """`vpm fly --characterize`: the ring's speed (two sensors), Γ (the trigger sensor's
+    peak) and where its centre was at the trigger, each with its spread over the shots."""
 
     record: dict
+    model_circulation: float  # Γ the mission's ring model gives for the measured speed
 
     def summary(self) -> str:
         ch = self.record
-        return (
-            "ring centre relative to the sensor at the trigger: "
-            f"offset_from_sensor: [{ch['offset_from_sensor'][0]:.4f}, "
-            f"{ch['offset_from_sensor'][1]:.4f}] (std {ch['std'][1]:.4f} m over "
-            f"{ch['shots']} shots) — put it in the mission's disturbance section"
+        off, std = ch["offset_from_sensor"], ch["std"]
+        return "\n".join(
+            [
+                f"ring characterized over {ch['shots']} shots (mean ± std):",
+                f"  speed {ch['speed']:.3f} ± {ch['speed_std']:.3f} m/s "
+                f"(two sensors {ch['baseline_m']:g} m apart)",
+                f"  centre at the trigger, from the sensor: ({off[0]:+.4f} ± {std[0]:.4f}, "
+                f"{off[1]:+.4f} ± {std[1]:.4f}) m",
+                f"  Γ from the peak pressure {ch['circulation']:.3f} ± "
+                f"{ch['circulation_std']:.3f} m²/s (the ring model's Γ at that speed: "
+                f"{self.model_circulation:.3f})",
+                "the mission's disturbance section takes:",
+                f"  speed: {ch['speed']:.3f}",
+                f"  offset_from_sensor: [{off[0]:.4f}, {off[1]:.4f}]",
+            ]
         )
 
     def to_json(self) -> dict:
@@ -536,17 +548,20 @@ def characterize(
     from .sitl import characterize_ring
 
     try:
-        return RingCharacterization(
-            characterize_ring(
-                m.world_setup(),
-                m.controller.trigger_threshold_pa,
-                m.controller.trigger_baseline_tau_s,
-                shots=max(trials, 5),
-                seed=seed,
-            )
+        record = characterize_ring(
+            m.world_setup(),
+            m.controller.trigger_threshold_pa,
+            m.controller.trigger_baseline_tau_s,
+            shots=max(trials, 5),
+            seed=seed,
         )
     except ValueError as err:
         raise CommandError(str(err)) from None
+    from .model import ring_pair
+
+    r = m.disturbance.ring()
+    gamma = ring_pair(r.model, r.cut, record["speed"], r.separation, r.core_radius)[0]
+    return RingCharacterization(record, gamma)
 
 
 @dataclass

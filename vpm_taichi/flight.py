@@ -288,9 +288,10 @@ class _Flight:
     def run(self, on_armed=None) -> None:
         t0_wall, last_wall = time.perf_counter(), None
         if self.world is None:
-            t0 = _wait_for_launch(self.mocap, self.est, self.cfg, on_armed)
+            t0 = _wait_for_launch(self.mocap, self.est, self.cfg, self.link, self.trigger, on_armed)
         else:
             t0 = 0.0
+            self.settle_sensor()
             if on_armed is not None:
                 on_armed("launch: the simulated glider leaves the launcher")
         k = 0
@@ -350,6 +351,16 @@ class _Flight:
             v = self.nmpc.vortex
             live = slice(0, 2 * v.disturbance_active.shape[1] + int(v.wake_count[0]))
             self.log.wake.append((t, v.vortices[0, :, live].copy(), v.disturbance_active[0].copy()))
+
+    def settle_sensor(self) -> None:
+        """SITL: the sensor's readings before launch reach the trigger's baseline through the
+        link, as on hardware while the glider waits on the launcher."""
+        readings = self.world.prelaunch_pressures()
+        for p in readings:
+            self.world.relay.send_pressure(p)
+        got = self.link.pressures(wait_for=len(readings) if self.fast else 0)
+        for i, p in enumerate(got):
+            self.trigger.settle(0.01 * (i - len(got)), p)
 
     def sense_ring(self, t: float) -> None:
         """Pressure sensor → trigger → the characterized ring enters the model (compensated);
@@ -475,13 +486,21 @@ def _pose(x: float, z: float, th: float) -> str:
 
 
 def _wait_for_launch(
-    mocap: MocapClient, est: StateEstimator, cfg: ControllerConfig, on_armed=None
+    mocap: MocapClient,
+    est: StateEstimator,
+    cfg: ControllerConfig,
+    link: RelayLink,
+    trigger: PressureTrigger,
+    on_armed=None,
 ) -> float:
-    """Arm: track the glider on the launcher until ẋ exceeds the launch speed. A pose that is
-    not finite is a HardwareError here (a NaN ẋ would never exceed it: armed forever)."""
+    """Arm: track the glider on the launcher until ẋ exceeds the launch speed; the pressure
+    readings meanwhile set the trigger's baseline. A pose that is not finite is a
+    HardwareError here (a NaN ẋ would never exceed it: armed forever)."""
     first = None
     while True:
         pose = mocap.next_pose(timeout=max(cfg.stale_mocap_s, 1.0))
+        for p in link.pressures():
+            trigger.settle(pose.t, p)
         if not all(math.isfinite(v) for v in (pose.x, pose.z, pose.theta)):
             raise HardwareError(
                 f"mocap pose not finite on the launcher: {_pose(pose.x, pose.z, pose.theta)}"

@@ -15,7 +15,7 @@ import os
 import threading
 import time
 import tty
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -140,6 +140,9 @@ class SimRelay:
         os.close(self.slave)
 
 
+PRELAUNCH_READINGS = 100  # 1 s at 100 Hz: the trigger's baseline is set before launch
+
+
 @dataclass
 class RingShot:
     """The ring the simulated operator fires at `t_fire` [s]."""
@@ -169,6 +172,15 @@ class SimWorld:
             t_fire = max(0.0, c.inject_time + rng.normal(0.0, s.operator_jitter_s))
             self.ring = RingShot(t_fire, c.ring)
         self.fired = False
+        # the sensor's readings before launch: their own stream, so that the flight's draws
+        # (launch, mocap, pressure in flight) do not depend on how many were taken
+        self._prelaunch_rng = np.random.default_rng(rng.bit_generator.seed_seq.spawn(1)[0])
+
+    def prelaunch_pressures(self, n: int = PRELAUNCH_READINGS) -> list[float]:
+        """The pressure sensor's last `n` readings on the ground before launch (100 Hz): the
+        noise about the still air's zero (no ring is fired before launch)."""
+        noise_pa = self.setup.config.pressure_noise_pa
+        return [float(v) for v in self._prelaunch_rng.normal(0.0, noise_pa, n)]
 
     def advance(self, t_to: float) -> None:
         """Step the truth glider until its time covers t_to (poses are interpolated within a
@@ -204,51 +216,125 @@ class SimWorld:
         return float(x[X] + n[0]), float(x[Z] + n[1]), float(x[THETA] + n[2])
 
     def pressure(self) -> float:
-        """Stagnation pressure ½ρ max(0, −u·n)² of the free-vortex flow at the sensor [Pa]."""
-        c, noise_pa = self.setup.cannon, self.setup.config.pressure_noise_pa
+        """The pressure sensor's reading [Pa] (at the cannon's sensor position)."""
+        c = self.setup.cannon
         if c is None:
-            return float(self.rng.normal(0.0, noise_pa))
-        p = np.array([[c.sensor_position]], self.state.vortices.dtype)
+            return float(self.rng.normal(0.0, self.setup.config.pressure_noise_pa))
+        return self.pressure_at(c.sensor_position, c.sensor_facing)
+
+    def pressure_at(self, position: tuple[float, float], facing: float) -> float:
+        """Stagnation pressure ½ρ max(0, −u·n)² of the free-vortex flow at a sensor at
+        `position` whose outward normal is along `facing` [rad], with its noise [Pa]."""
+        p = np.array([[position]], self.state.vortices.dtype)
         u = numpy_model.free_velocity(p, self.state.vortices)[0, 0]
-        towards = -(u[0] * math.cos(c.sensor_facing) + u[1] * math.sin(c.sensor_facing))
+        towards = -(u[0] * math.cos(facing) + u[1] * math.sin(facing))
         rho = self.setup.glider.air_density
-        noise = self.rng.normal(0.0, noise_pa)
+        noise = self.rng.normal(0.0, self.setup.config.pressure_noise_pa)
         return float(0.5 * rho * max(towards, 0.0) ** 2 + noise)
 
     def close(self) -> None:
         self.relay.close()
 
 
+CHARACTERIZATION_BASELINE_M = 2.0  # paper §V-A: two sensors about 2 m apart
+
+
+def pair_circulation_from_peak(
+    peak_pa: float, rho: float, separation: float, core_radius: float
+) -> float:
+    """Γ of a planar pair (separation d, core a, the model's regularized kernel) whose centre
+    blows u_c = √(2 p_peak/ρ) through a sensor facing it: u_c = Γ h/(π √(a⁴ + h⁴)), h = d/2."""
+    u_c = math.sqrt(2.0 * max(peak_pa, 0.0) / rho)
+    h = separation / 2.0
+    return math.pi * u_c * math.sqrt(core_radius**4 + h**4) / h
+
+
+def _crossing(t0: float, p0: float, t1: float, p1: float, level: float) -> float:
+    """When the readings (t0, p0) → (t1, p1) crossed `level` (linear between them)."""
+    return t1 if p1 == p0 else t0 + (level - p0) / (p1 - p0) * (t1 - t0)
+
+
 def characterize_ring(
-    setup: WorldSetup, trigger_pa: float, trigger_tau_s: float, shots: int = 5, seed: int = 0
+    setup: WorldSetup,
+    trigger_pa: float,
+    trigger_tau_s: float,
+    shots: int = 5,
+    seed: int = 0,
+    baseline_m: float = CHARACTERIZATION_BASELINE_M,
 ) -> dict:
-    """The offline characterization of paper §V-A, in the simulated world: fire the ring
-    `shots` times, trigger on the simulated sensor at 100 Hz as in flight, and average where
-    the pair's centre was relative to the sensor at the trigger."""
+    """The offline characterization of paper §V-A, in the simulated world, with the glider
+    left on its launcher (100 m away: its flow does not reach the sensors). Each shot: the
+    trigger sensor and a second one `baseline_m` further along the ring's path, read at
+    100 Hz with noise; the speed is the baseline over the time between their threshold
+    crossings (interpolated between readings); the offset is where the pair's centre was
+    relative to the trigger sensor when it fired; Γ follows from the trigger sensor's peak
+    reading (`pair_circulation_from_peak`, the cutout's separation and the mission's core).
+    Returns the mean and spread of each over the shots."""
     from .hardware import PressureTrigger
 
-    if setup.cannon is None:
+    c = setup.cannon
+    if c is None:
         raise ValueError("the mission has no disturbance to characterize")
-    sensor = np.asarray(setup.cannon.sensor_position)
-    offsets = []
+    away = np.asarray(setup.launch_state, float)
+    away[X] -= 100.0
+    bench = replace(setup, launch_state=tuple(away))
+    e = np.array([math.cos(c.ring.direction), math.sin(c.ring.direction)])
+    sensors = [np.asarray(c.sensor_position, float), c.sensor_position + baseline_m * e]
+    rho, dt = setup.glider.air_density, 0.01
+    core = c.ring.core_radius if c.ring.core_radius is not None else setup.vpm.core_radius
+    speeds, offsets, gammas = [], [], []
     for i in range(shots):
-        world = SimWorld(setup, np.random.default_rng(seed + i), disturbed=True)
-        trig = PressureTrigger(trigger_pa, trigger_tau_s)
+        world = SimWorld(bench, np.random.default_rng(seed + i), disturbed=True)
+        trigs = [PressureTrigger(trigger_pa, trigger_tau_s) for _ in sensors]
+        for trig in trigs:
+            for k, p in enumerate(world.prelaunch_pressures()):
+                trig.settle(dt * (k - PRELAUNCH_READINGS), p)
+        crossed: list[float | None] = [None, None]
+        last: list[tuple[float, float] | None] = [None, None]
+        readings: list[tuple[float, float]] = []  # the trigger sensor's
+        offset = None
         t = 0.0
-        while t < world.ring.t_fire + 2.0:
+        while t < world.ring.t_fire + (baseline_m + 3.0 * c.ring.separation) / c.ring.speed:
             world.advance(t)
-            if trig.update(t, world.pressure()):
-                v = world.state.vortices[0]
-                centre = v[:2, :2].mean(axis=1)
-                offsets.append(centre - sensor)
-                break
-            t += 0.01
+            for j, pos in enumerate(sensors):
+                p = world.pressure_at(tuple(pos), c.sensor_facing)
+                base = trigs[j].baseline
+                if trigs[j].update(t, p) and last[j] is not None:
+                    crossed[j] = _crossing(*last[j], t, p, base + trigger_pa)
+                    if j == 0:
+                        offset = world.state.vortices[0, :2, :2].mean(axis=1) - sensors[0]
+                last[j] = (t, p)
+                if j == 0:
+                    readings.append((t, p))
+            t += dt
         world.close()
+        if offset is None or crossed[1] is None:
+            continue
+        offsets.append(offset)
+        speeds.append(baseline_m / (crossed[1] - crossed[0]))
+        gammas.append(pair_circulation_from_peak(_peak(readings), rho, c.ring.separation, core))
     if not offsets:
-        raise ValueError("the simulated sensor never triggered: check the sensor position")
+        raise ValueError("the simulated sensors never triggered: check the sensor position")
     arr = np.array(offsets)
     return {
         "offset_from_sensor": arr.mean(axis=0).tolist(),
         "std": arr.std(axis=0).tolist(),
+        "speed": float(np.mean(speeds)),
+        "speed_std": float(np.std(speeds)),
+        "circulation": float(np.mean(gammas)),
+        "circulation_std": float(np.std(gammas)),
+        "baseline_m": baseline_m,
         "shots": len(arr),
     }
+
+
+def _peak(readings: list[tuple[float, float]]) -> float:
+    """The peak of sampled readings, refined by the parabola through the top three."""
+    p = np.array([r[1] for r in readings])
+    k = int(np.argmax(p))
+    if 0 < k < len(p) - 1:
+        a, b, c = p[k - 1], p[k], p[k + 1]
+        den = a - 2.0 * b + c
+        if den < 0:
+            return float(b - 0.125 * (a - c) ** 2 / den)
+    return float(p[k])
