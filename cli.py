@@ -212,8 +212,21 @@ def plan(
     figure: Annotated[Path | None, typer.Option(help="Sweep figure (.png).")] = None,
     arch: Annotated[ArchChoice, typer.Option(help="Taichi backend.")] = ArchChoice.cpu,
     threads: Annotated[int | None, typer.Option(min=1, help="CPU threads.")] = None,
+    ring_bound: Annotated[
+        bool,
+        typer.Option(
+            help="The offline bound: ring-blind vs ring-aware plans (1024 x 30, or "
+            "--iterations) flown in the SITL truth with the mission's ring; no plan is saved."
+        ),
+    ] = False,
 ) -> None:
     """Plan the perch (MPPI over VPM rollouts) and its least-squares TVLQR policy."""
+    if ring_bound:
+        bound = _call(commands.ring_bound, mission, iterations=iterations or 30, threads=threads)
+        typer.echo(bound.summary())
+        if json_path is not None:
+            write_json(json_path, bound.to_json())
+        return
     result = _call(
         commands.plan,
         mission,

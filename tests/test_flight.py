@@ -190,11 +190,10 @@ def test_oracle_condition_injects_the_true_ring_when_fired():
 def test_the_sensor_hears_a_ring_fired_at_launch_at_once():
     """The trigger's baseline is set on the launcher, so a ring fired at launch 0.3 m from the
     sensor is heard within a few readings, not after a warm-up in flight."""
-    m = _mission(
-        sitl={"operator_jitter_s": 0.0},
-        disturbance={**load_mission("perch_disturbed.yaml").disturbance.model_dump(),
-                     "inject_time": 0.0, "center": [2.5, -2.3]},
-    )  # fmt: skip
+    d = load_mission("perch_disturbed.yaml").disturbance.model_dump()
+    sx, sz = d["sensor_position"]
+    d.update(inject_time=0.0, center=[sx, sz - 0.3], direction_deg=90.0)
+    m = _mission(sitl={"operator_jitter_s": 0.0}, disturbance=d)
     sim = scenarios.simulator_for(m)
     plan = flight.offline_plan(m, perching.PerchPlanner(sim, m.perch_settings()))
     log = flight.fly(m, condition="uncompensated", seed=0, fast=True, plan=plan, record_wake=False)
@@ -346,3 +345,9 @@ def test_characterization_recovers_the_rings_speed_circulation_and_trigger_offse
     ahead = -ch["offset_from_sensor"][1]  # the ring travels up, towards the sensor
     assert s_star - 6.0 * 0.01 - 0.01 <= ahead <= s_star + 1e-3
     assert abs(ch["offset_from_sensor"][0]) < 1e-3
+
+
+def test_ring_bound_needs_a_disturbance():
+    res = CliRunner().invoke(app, ["plan", "-m", "perch.yaml", "--ring-bound"])
+    assert res.exit_code == 2
+    assert "disturbance" in res.output and "Traceback" not in res.output

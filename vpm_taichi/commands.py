@@ -503,6 +503,105 @@ def plan(
     return PlanReport(record, lines)
 
 
+@dataclass
+class RingBound:
+    """`vpm plan --ring-bound`: what knowing the ring can gain at best, flown in the truth."""
+
+    record: dict
+
+    def summary(self) -> str:
+        r = self.record
+        rows = [
+            f"offline bound (plans of {r['samples']} samples x {r['iterations']} iterations, "
+            f"flown open loop in the truth at {1e3 * r['truth_dt']:g} ms, ring fired at "
+            f"{r['fire_s']:.3f} s):"
+        ]
+        for name, v in r["plans"].items():
+            rows.append(
+                f"  {name:>28}: final error {100 * v['truth_m']:5.1f} cm with the ring "
+                f"(its model predicted {100 * v['model_m']:5.1f} cm)"
+            )
+        rows.append(
+            f"knowing the ring from the trigger + planning latency ({r['act_s']:.3f} s) gains "
+            f"{100 * r['gain_m']:.1f} cm over the ring-blind plan"
+        )
+        return "\n".join(rows)
+
+    def to_json(self) -> dict:
+        return self.record
+
+
+def ring_bound(
+    mission: str, *, samples: int = 1024, iterations: int = 30, threads: int | None = None
+) -> RingBound:
+    """Plan the perch blind to the ring and knowing it (from launch, and only from when the
+    trigger and a replan could act), each flown open loop in the truth with the ring fired
+    at its nominal time: the most a ring-aware controller can gain with this setup."""
+    m = load(mission, {})
+    if m.disturbance is None:
+        raise CommandError("--ring-bound needs a mission with a disturbance section")
+    from . import runtime
+
+    runtime.init("cpu", "f32", threads)
+    from dataclasses import replace
+
+    from . import perching, scenarios
+    from .sitl import fly_open_loop
+
+    sim = scenarios.simulator_for(m)
+    s = m.perch_settings()
+    s = replace(s, mppi=replace(s.mppi, samples=samples))
+    d = m.disturbance
+    x0 = np.asarray(m.simulation.initial_state, float)
+    mean0 = scenarios.elevator_rates(m.simulation.elevator_rate_schedule, s.horizon_steps, sim.dt)
+    prefix = np.zeros(perching.delay_steps(m.controller.link_latency_s, sim.dt))
+    ring = perching.ring_from(d, sim.dt)
+    # the trigger fires when the centre is `offset` short of the sensor (one reading late)
+    travel = math.dist(d.center, d.sensor_position) - math.hypot(*d.offset_from_sensor)
+    act = d.inject_time + max(travel, 0.0) / d.speed + 0.01 + m.controller.planning_latency_s
+    k_act = int(math.ceil(act / sim.dt - 1e-9))
+    setup = m.world_setup()
+    target = np.asarray(s.target_state)
+
+    def error(x) -> float:
+        return float(math.hypot(x[0] - target[0], x[1] - target[1]))
+
+    plans = {}
+    blind = perching.PerchPlanner(sim, s).plan(
+        sim.initial_state(x0), mean0, None, iterations=iterations, prefix=prefix
+    )
+    cases = {
+        "ring-blind": None,
+        "ring-aware from launch": (mean0, prefix),
+        "ring-aware from the trigger": (blind.warm_start, blind.warm_start[:k_act]),
+    }
+    for name, case in cases.items():
+        p = blind
+        if case is not None:
+            p = perching.PerchPlanner(sim, s).plan(
+                sim.initial_state(x0), case[0], ring, iterations=iterations, prefix=case[1]
+            )
+        u = p.warm_start
+        predicted = perching.PerchPlanner(sim, s).rollouts(sim.initial_state(x0), u[None], ring)
+        plans[name] = {
+            "truth_m": error(fly_open_loop(setup, u, sim.dt, d.inject_time)),
+            "model_m": error(predicted.traj[0, -1]),
+        }
+    gain = plans["ring-blind"]["truth_m"] - plans["ring-aware from the trigger"]["truth_m"]
+    return RingBound(
+        {
+            "mission": mission,
+            "samples": samples,
+            "iterations": iterations,
+            "truth_dt": setup.config.truth_dt,
+            "fire_s": d.inject_time,
+            "act_s": k_act * sim.dt,
+            "plans": plans,
+            "gain_m": gain,
+        }
+    )
+
+
 # --- fly ------------------------------------------------------------------------------------
 
 

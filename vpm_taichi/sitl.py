@@ -236,6 +236,26 @@ class SimWorld:
         self.relay.close()
 
 
+def fly_open_loop(
+    setup: WorldSetup, u: np.ndarray, dt: float, fire_time: float | None
+) -> np.ndarray:
+    """The truth glider (no noise, latencies or jitter) flown open loop under the rates u (T,)
+    held over steps of `dt`, the cannon's ring fired at `fire_time` [s] (None: not fired);
+    returns the final x_g."""
+    truth_dt = setup.config.truth_dt
+    sim = Simulator(setup.glider, setup.vpm, truth_dt)
+    per = max(1, int(round(dt / truth_dt)))
+    rates = np.repeat(np.asarray(u, float), per)[None, :]
+    state = sim.initial_state(np.asarray(setup.launch_state, float))
+    if fire_time is not None and setup.cannon is not None:
+        k = min(int(round(fire_time / truth_dt)), rates.shape[1])
+        sim.rollout(state, rates[:, :k])
+        sim.inject(state, setup.cannon.ring)
+        rates = rates[:, k:]
+    sim.rollout(state, rates)
+    return state.glider[0].copy()
+
+
 CHARACTERIZATION_BASELINE_M = 2.0  # paper §V-A: two sensors about 2 m apart
 
 

@@ -1,7 +1,10 @@
-# The perch with the vortex ring of paper §V: a counter-rotating pair (±Γ) that
-# self-propels at the measured 7.5 m/s with the cannon's 0.28 m cutout as separation.
-# `vpm fly` flies it with the ring fired by a simulated operator; the condition says
-# whether the controller uses the pressure trigger (compensated) or ignores it.
+# The perch with the vortex ring of paper §V, fired up at the perch's approach: a real
+# ring of the cannon's 0.28 m cutout translating at the measured 7.5 m/s, planarized as a
+# pair with Kelvin's circulation for a core a = 0.15 R (Γ ≈ 3.5 m²/s) and its translation
+# imposed (model.ring_pair); `ring_model: paper_pair` is the paper's planarization (Γ from
+# the speed, ≈ 13 m²/s). `vpm fly` flies it with the ring fired by a simulated operator;
+# the condition says whether the controller uses the pressure trigger (compensated) or
+# ignores it. `vpm fly --characterize` measures speed, Γ and the trigger offset.
 name: perch_disturbed
 condition: compensated      # undisturbed | uncompensated | compensated
 backend: sim                # sim | hardware
@@ -12,13 +15,14 @@ simulation:
   initial_state: [0.0, 0.0, 0.0, 0.0, 7.0, 0.0, 0.0]
   elevator_rate_schedule: [[0.0, -4.0], [0.15, 0.0]]
 disturbance:
-  speed: 7.5                # m/s, measured between two pressure sensors
+  speed: 7.5                # m/s, measured between two pressure sensors 2 m apart
   separation: 0.28          # m, cannon cutout diameter
-  ring_model: paper_pair    # paper_pair (Γ from the speed) | kelvin_ring (a real ring's Γ, translation imposed)
+  core_radius: 0.021        # m, a = 0.15 R (rings from cannons: a/R ≈ 0.1-0.2)
+  ring_model: kelvin_ring   # paper_pair (Γ from the speed) | kelvin_ring (a real ring's Γ, translation imposed)
   cut: fade                 # cut by the wing: fade over d/U | instant (paper) | none
-  center: [2.5, -2.5]       # m, pair centre when fired (cannon 2.5 m below the path)
+  center: [3.2, -4.27]      # m, pair centre when fired: it meets the glider at x ≈ 3.2 m, t ≈ 0.62 s
   direction_deg: 90.0       # travel direction (up)
   inject_time: 0.05         # s after launch (the operator's nominal; SITL adds jitter)
-  sensor_position: [2.5, -2.0]   # the pressure sensor, in the ring's path
+  sensor_position: [3.2, -3.97]  # the pressure sensor, in the ring's path 0.3 m from the cannon
   sensor_facing_deg: -90.0       # its outward normal (facing the oncoming ring)
-  offset_from_sensor: [0.0, -0.225]  # pair centre at the +15 Pa trigger (vpm fly --characterize)
+  offset_from_sensor: [0.0, -0.075]  # pair centre at the +15 Pa trigger (vpm fly --characterize)
