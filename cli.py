@@ -105,6 +105,52 @@ def _progressbar(label: str) -> Iterator[Callable[[int, int], None]]:
             bar.__exit__(None, None, None)
 
 
+@contextmanager
+def _campaign_progress(label: str) -> Iterator[Callable[[int, int], None]]:
+    """A `progress(done, total)` for campaigns: a rich bar on stderr while it is a terminal
+    (trial lines printed meanwhile go above it), nothing otherwise."""
+    from rich.console import Console
+
+    console = Console(file=sys.stderr)
+    if not console.is_terminal:
+        yield lambda k, n: None
+        return
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+    with Progress(
+        f"[bold]{label}",
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=console,
+        redirect_stdout=True,
+    ) as bar:
+        task = None
+
+        def update(k: int, n: int) -> None:
+            nonlocal task
+            if task is None:
+                task = bar.add_task(label, total=n)
+            bar.update(task, completed=k, total=n)
+
+        yield update
+
+
+WorkersOption = Annotated[
+    int | None,
+    typer.Option(
+        min=1,
+        max=4096,
+        help="Run the trials (fly: --fast only; plan: the --sweep) on a local Ray with this "
+        "many workers (the `cluster` extra). With --ray-address: that many on the cluster.",
+    ),
+]
+RayAddressOption = Annotated[
+    str | None,
+    typer.Option(help="Join this Ray cluster (e.g. ray://head:10001 or auto) instead."),
+]
+
+
 @app.callback()
 def main() -> None:
     """CFD-in-the-loop perching: a batched vortex particle model of a glider."""
@@ -212,6 +258,8 @@ def plan(
     figure: Annotated[Path | None, typer.Option(help="Sweep figure (.png).")] = None,
     arch: Annotated[ArchChoice, typer.Option(help="Taichi backend.")] = ArchChoice.cpu,
     threads: Annotated[int | None, typer.Option(min=1, help="CPU threads.")] = None,
+    workers: WorkersOption = None,
+    ray_address: RayAddressOption = None,
 ) -> None:
     """Plan the perch (MPPI over VPM rollouts) and its least-squares TVLQR policy."""
     result = _call(
@@ -225,6 +273,8 @@ def plan(
         figure=figure,
         arch=arch.value,
         threads=threads,
+        workers=workers,
+        ray_address=ray_address,
     )
     typer.echo(result.summary())
     if json_path is not None:
@@ -255,8 +305,15 @@ def fly(
         bool, typer.Option(help="Characterize the ring at the sensor (SITL) and stop.")
     ] = False,
     threads: Annotated[int | None, typer.Option(min=1, help="Planner CPU threads.")] = 1,
+    workers: WorkersOption = None,
+    ray_address: RayAddressOption = None,
 ) -> None:
     """Fly the perch with the real-time NMPC: the simulated glider, or the real one."""
+    if (workers is not None or ray_address is not None) and not fast:
+        fail(
+            "--workers and --ray-address are for --fast (lock-step) flights: "
+            "real time is never distributed"
+        )
     if characterize:
         ch = _call(commands.characterize, mission, trials=trials, seed=seed, fast=fast)
         typer.echo(ch.summary())
@@ -269,19 +326,23 @@ def fly(
 
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:
-        result = _call(
-            commands.fly,
-            mission,
-            condition=condition.value,
-            trials=trials,
-            seed=seed,
-            fast=fast,
-            plan_file=plan_file,
-            out=out,
-            threads=threads,
-            echo=typer.echo,
-            note=_stderr,
-        )
+        with _campaign_progress("flying") as progress:
+            result = _call(
+                commands.fly,
+                mission,
+                condition=condition.value,
+                trials=trials,
+                seed=seed,
+                fast=fast,
+                plan_file=plan_file,
+                out=out,
+                threads=threads,
+                workers=workers,
+                ray_address=ray_address,
+                echo=typer.echo,
+                note=_stderr,
+                progress=progress if fast else None,
+            )
     finally:
         signal.signal(signal.SIGTERM, previous)
     typer.echo(result.summary())
@@ -294,6 +355,58 @@ def fly(
             sys.stderr.flush()
             os._exit(result.exit_code)  # the mocap SDK's thread would abort the interpreter
         raise typer.Exit(result.exit_code)
+
+
+@app.command()
+def tune(
+    mission: Annotated[str, typer.Option("--mission", "-m", help="Mission YAML.")] = "perch.yaml",
+    grid: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="A setting and its values, section.key=[v1, v2, ...] (YAML); repeat it. "
+            "Default: planner.noise_std=[2, 3, 4] and planner.temperature=[0.02, 0.05].",
+        ),
+    ] = None,
+    samples: Annotated[
+        int | None, typer.Option(min=1, help="Draw this many of the grid's points at random.")
+    ] = None,
+    seeds: Annotated[int, typer.Option(min=1, max=1000, help="Tuning seeds.")] = 8,
+    seed: Annotated[int, typer.Option(min=0, max=2**31, help="First tuning seed.")] = 0,
+    min_seeds: Annotated[int, typer.Option(min=1, help="Seeds of the first rung.")] = 2,
+    eta: Annotated[int, typer.Option(min=2, max=10, help="Keep 1/eta per rung.")] = 2,
+    holdout: Annotated[
+        int, typer.Option(min=0, max=1000, help="Held-apart seeds (after the tuning ones).")
+    ] = 8,
+    condition: Annotated[
+        ConditionChoice, typer.Option(help="Condition flown (default: the mission's).")
+    ] = ConditionChoice.mission,
+    out: Annotated[Path | None, typer.Option(help="Folder for best.yaml and trials.csv.")] = None,
+    json_path: Annotated[Path | None, typer.Option("--json", help="Write the results.")] = None,
+    workers: WorkersOption = None,
+    ray_address: RayAddressOption = None,
+) -> None:
+    """Tune planner/policy settings for the lowest median lock-step SITL final error."""
+    if condition in (ConditionChoice.all,):
+        fail("--condition all: vpm tune flies one condition")
+    result = _call(
+        commands.tune,
+        mission,
+        grid=grid or ["planner.noise_std=[2, 3, 4]", "planner.temperature=[0.02, 0.05]"],
+        samples=samples,
+        seeds=seeds,
+        seed=seed,
+        min_seeds=min_seeds,
+        eta=eta,
+        holdout=holdout,
+        condition=condition.value,
+        out=out,
+        workers=workers,
+        ray_address=ray_address,
+        echo=_stderr,
+    )
+    typer.echo(result.summary())
+    if json_path is not None:
+        write_json(json_path, result.to_json())
 
 
 validate_app = typer.Typer(

@@ -11,6 +11,7 @@ A user's error is a `CommandError` (one line and an exit code), never a tracebac
 from __future__ import annotations
 
 import itertools
+import json
 import math
 import os
 import sys
@@ -411,9 +412,25 @@ def plan(
     figure: Path | None = None,
     arch: str = "cpu",
     threads: int | None = None,
+    workers: int | None = None,
+    ray_address: str | None = None,
 ) -> PlanReport:
     """Plan the perch (MPPI over VPM rollouts) and its least-squares TVLQR policy; save the
-    plan (.npz) and its Rerun log, and with `sweep` the initial-ẋ sweep and its figure."""
+    plan (.npz) and its Rerun log, and with `sweep` the initial-ẋ sweep and its figure.
+    `workers` / `ray_address`: the sweep's points in chunks on Ray (`campaign`), the same
+    rows as the serial sweep's."""
+    distributed = workers is not None or ray_address is not None
+    if distributed:
+        if not sweep:
+            raise CommandError("--workers and --ray-address distribute the --sweep: give --sweep")
+        if arch != "cpu":
+            raise CommandError("--workers: the workers run Taichi on the CPU; give --arch cpu")
+        from .campaign import CampaignError, import_ray
+
+        try:
+            import_ray()
+        except CampaignError as err:
+            raise CommandError(err.message, err.code) from None
     m = load(mission, {})
     for option, path in (("--out", out), ("--log", log), ("--figure", figure)):
         _writable_file(option, path)
@@ -478,7 +495,10 @@ def plan(
         fd = planner.fd_model(base, result.x_nominal, result.u_nominal, ring)
         fd_gains = planner.gains(fd)
         x_dot = np.linspace(6.0, 8.0, sweep_points)
-        sw = perching.sweep_initial_speed(planner, base, result, fd_gains, x_dot, ring)
+        if distributed:
+            sw = _sweep_distributed(m, result, fd_gains, x_dot, workers, ray_address)
+        else:
+            sw = perching.sweep_initial_speed(planner, base, result, fd_gains, x_dot, ring)
         recording.log_sweep(rec, sw)
         fig = figure or LOG_DIR / f"sweep-{stamp}.png"
         from . import figures
@@ -501,6 +521,25 @@ def plan(
     recording.close_recording(rec)
     lines.append(f"plan: {out}\nlog: {log}\nopen it with: {rerun_command(log)}")
     return PlanReport(record, lines)
+
+
+def _sweep_distributed(m, plan, fd_gains, x_dot, workers, address):
+    """The sweep's points in one chunk per worker on Ray, merged in order."""
+    from .campaign import CampaignError, RayPool, merge_sweeps, ordered, sweep_chunk, sweep_chunks
+
+    try:
+        with RayPool(workers, address) as pool:
+            chunks = sweep_chunks(x_dot, pool.workers)
+            parts = ordered(
+                pool,
+                sweep_chunk,
+                (m, plan, fd_gains),
+                chunks,
+                describe=lambda c: f"sweep chunk ẋ0 = {c[0]:.3f}..{c[-1]:.3f} m/s",
+            )
+    except CampaignError as err:
+        raise CommandError(err.message, err.code) from None
+    return merge_sweeps(parts)
 
 
 # --- fly ------------------------------------------------------------------------------------
@@ -631,13 +670,28 @@ def fly(
     plan_file: Path | None = None,
     out: Path | None = None,
     threads: int | None = 1,
+    workers: int | None = None,
+    ray_address: str | None = None,
     echo: Callable[[str], None] = _echo_nothing,
     note: Callable[[str], None] = _echo_nothing,
+    progress: Callable[[int, int], None] | None = None,
 ) -> FlyReport:
     """Fly the perch with the real-time NMPC, `trials` times per condition ("all": each of
     flight.CONDITIONS). Each trial's line goes to `echo`, progress notes (planning, armed)
-    to `note`. A flight interrupted before launch is a CommandError; one interrupted or
-    aborted in the air ends the run and is the report's `failure`."""
+    to `note`, `progress(done, total)` after each lock-step trial. A flight interrupted
+    before launch is a CommandError; one interrupted or aborted in the air ends the run and
+    is the report's `failure`. `workers` / `ray_address` (`fast` only): the trials fly on
+    Ray (`campaign`), the same flights as the serial run's, logged to the same files."""
+    distributed = workers is not None or ray_address is not None
+    if distributed and not fast:
+        raise CommandError("--workers and --ray-address are for --fast (lock-step) flights only")
+    if distributed:
+        from .campaign import CampaignError, import_ray
+
+        try:
+            import_ray()
+        except CampaignError as err:
+            raise CommandError(err.message, err.code) from None
     m = load(mission, {})
     from . import runtime
 
@@ -648,6 +702,8 @@ def fly(
 
     if m.backend == "hardware" and (trials > 1 or condition in ("all", "oracle")):
         raise CommandError("--trials and --condition all/oracle are for backend: sim")
+    if m.backend == "hardware" and distributed:
+        raise CommandError("--workers and --ray-address are for backend: sim")
     conds = (
         list(flight.CONDITIONS)
         if condition == "all"
@@ -683,31 +739,44 @@ def fly(
         name = getattr(err, "signal_name", "Ctrl-C")
         code = 130 if isinstance(err, KeyboardInterrupt) else 1
         raise CommandError(f"interrupted ({name}) before launch: nothing was flown", code) from None
+
+    def record(c: str, i: int, log) -> None:
+        path = out_dir / f"{c}-{i:02d}.rrd"
+        try:
+            rec = recording.open_recording(path, blueprint=recording.flight_blueprint())
+            recording.log_flight(rec, log, sim.glider_params, sim.layout)
+            recording.close_recording(rec)
+        except (OSError, RuntimeError) as err:
+            why = getattr(err, "strerror", None) or err
+            raise CommandError(f"--out {out_dir}: cannot write ({why})", 1) from None
+        echo(_trial_line(c, i, seed + i, log, path))
+
     results: dict[str, list] = {c: [] for c in conds}
     failure = None
+    if distributed:
+        flown = _fly_distributed(
+            m, plan0, conds, trials, seed, workers, ray_address, record, progress
+        )
     for c in conds:
         for i in range(trials):
-            log = flight.fly(
-                m,
-                condition=c,
-                seed=seed + i,
-                fast=fast,
-                plan=plan0,
-                threads=threads,
-                link=hw.get("link"),
-                mocap=hw.get("mocap"),
-                on_armed=note,
-            )
+            if distributed:
+                log = flown[c, i]
+            else:
+                log = flight.fly(
+                    m,
+                    condition=c,
+                    seed=seed + i,
+                    fast=fast,
+                    plan=plan0,
+                    threads=threads,
+                    link=hw.get("link"),
+                    mocap=hw.get("mocap"),
+                    on_armed=note,
+                )
+                record(c, i, log)
+                if progress is not None and fast:
+                    progress(conds.index(c) * trials + i + 1, len(conds) * trials)
             results[c].append(log)
-            path = out_dir / f"{c}-{i:02d}.rrd"
-            try:
-                rec = recording.open_recording(path, blueprint=recording.flight_blueprint())
-                recording.log_flight(rec, log, sim.glider_params, sim.layout)
-                recording.close_recording(rec)
-            except (OSError, RuntimeError) as err:
-                why = getattr(err, "strerror", None) or err
-                raise CommandError(f"--out {out_dir}: cannot write ({why})", 1) from None
-            echo(_trial_line(c, i, seed + i, log, path))
             if log.aborted and (log.fatal or m.backend == "hardware"):
                 failure = log
                 break
@@ -720,6 +789,225 @@ def fly(
         target = np.asarray(m.planner.target_state)
         figs = figures.experiment_figures(results, target, out_dir, "summary")
     return FlyReport(mission, fast, trials, results, out_dir, figs, failure)
+
+
+def _fly_distributed(
+    m, plan0, conds: list[str], trials: int, seed: int, workers, address, record, progress
+) -> dict[tuple[str, int], Any]:
+    """Every (condition, trial) flown on Ray; each recorded (log file, trial line) as it
+    comes back. {(condition, i): flight.FlightLog}; a lost trial is a CommandError."""
+    from .campaign import CampaignError, RayPool, fly_trial
+
+    items = [(c, seed + i) for c in conds for i in range(trials)]
+    flown: dict[tuple[str, int], Any] = {}
+    try:
+        with RayPool(workers, address) as pool:
+            for k, (j, log) in enumerate(
+                pool.map(
+                    fly_trial,
+                    (m, plan0),
+                    items,
+                    describe=lambda it: f"trial {it[0]} seed {it[1]}",
+                ),
+                1,
+            ):
+                c, s = items[j]
+                flown[c, s - seed] = log
+                record(c, s - seed, log)
+                if progress is not None:
+                    progress(k, len(items))
+    except CampaignError as err:
+        raise CommandError(
+            f"{err.message} ({len(flown)} of {len(items)} flown)", err.code
+        ) from None
+    except KeyboardInterrupt:
+        raise CommandError(
+            f"interrupted (Ctrl-C): {len(flown)} of {len(items)} trials flown and logged", 130
+        ) from None
+    return flown
+
+
+# --- tune -----------------------------------------------------------------------------------
+
+
+@dataclass
+class TuneReport:
+    """`vpm tune`: every configuration's rung and errors, the best, its held-apart check."""
+
+    mission: str
+    condition: str
+    seeds: list[int]
+    holdout_seeds: list[int]
+    trials: list  # campaign.TuneTrial, index 0 the mission as given
+    best: Any
+    out_dir: Path
+    best_mission: Path
+    table: Path
+
+    @property
+    def at_least_as_good(self) -> bool | None:
+        """The best's held-apart median is no worse than the given mission's (None: no
+        held-apart seeds flown)."""
+        b, s = self.best.holdout, self.trials[0].holdout
+        if not b or not s:
+            return None
+        return bool(np.median(b) <= np.median(s))
+
+    def summary(self) -> str:
+        lines = [
+            f"tuned {len(self.trials)} configurations of {self.mission} ({self.condition}) on "
+            f"seeds {self.seeds[0]}..{self.seeds[-1]} by successive halving:",
+            "config  rung  seeds  median [cm]  held-apart median [cm]  overrides",
+        ]
+        for t in sorted(self.trials, key=lambda t: (-t.rung, t.median, t.index)):
+            r = t.row()
+            hold = f"{100 * r['holdout_median_m']:10.1f}" if r["holdout_median_m"] else " " * 10
+            name = ", ".join(f"{k}={v}" for k, v in t.overrides.items()) or "(the mission)"
+            lines.append(
+                f"{t.index:6d}  {t.rung:4d}  {len(t.errors):5d}  {100 * t.median:11.1f}  "
+                f"{hold}              {name}"
+            )
+        verdict = self.at_least_as_good
+        if verdict is not None:
+            b, s = np.median(self.best.holdout), np.median(self.trials[0].holdout)
+            lines.append(
+                f"held-apart seeds {self.holdout_seeds[0]}..{self.holdout_seeds[-1]}: best "
+                f"{100 * b:.1f} cm against the mission's {100 * s:.1f} cm: "
+                + ("at least as good" if verdict else "WORSE: keep the mission as it is")
+            )
+        lines.append(f"best mission: {self.best_mission}\ntable: {self.table}")
+        return "\n".join(lines)
+
+    def to_json(self) -> dict:
+        return {
+            "mission": self.mission,
+            "condition": self.condition,
+            "seeds": self.seeds,
+            "holdout_seeds": self.holdout_seeds,
+            "best": self.best.index,
+            "best_mission": str(self.best_mission),
+            "at_least_as_good": self.at_least_as_good,
+            "trials": [
+                {**t.row(), "errors_m": t.errors, "holdout_m": t.holdout} for t in self.trials
+            ],
+        }
+
+
+def tune(
+    mission: str = "perch.yaml",
+    *,
+    grid: list[str],
+    samples: int | None = None,
+    seeds: int = 8,
+    seed: int = 0,
+    min_seeds: int = 2,
+    eta: int = 2,
+    holdout: int = 8,
+    condition: str = "mission",
+    out: Path | None = None,
+    workers: int | None = None,
+    ray_address: str | None = None,
+    echo: Callable[[str], None] = _echo_nothing,
+) -> TuneReport:
+    """Search the grid of mission settings (`section.key=[v1, v2]`) for the lowest median
+    lock-step SITL final error over seeds seed..seed+seeds−1 by successive halving
+    (`campaign.successive_halving`), the mission as given always among them; fly the best and
+    the given mission on `holdout` further seeds; write the best mission (YAML) and the table
+    of trials (CSV) to `out`. On Ray with `workers` / `ray_address`, else in this process."""
+    import yaml
+
+    from . import campaign
+    from .missions import MissionError, parse_mission
+
+    try:
+        space = campaign.parse_grid(grid)
+    except ValueError as err:
+        raise CommandError(str(err)) from None
+    if not space:
+        raise CommandError("--grid: give at least one section.key=[v1, v2, ...]")
+    m = load(mission, {})
+    if m.backend != "sim":
+        raise CommandError("vpm tune flies SITL: the mission needs backend: sim")
+    cond = m.condition if condition == "mission" else condition
+    if cond != "undisturbed" and m.disturbance is None:
+        raise CommandError(f"condition {cond}: mission {mission} has no disturbance section")
+    base = m.model_dump(mode="json")
+    overrides = [{}] + campaign.configurations(space, samples, seed)
+    missions = []
+    for o in overrides:
+        try:
+            missions.append(parse_mission(campaign.with_overrides(base, o), f"--grid {o}"))
+        except MissionError as err:
+            raise CommandError(str(err)) from None
+    out_dir = out or LOG_DIR / f"tune-{run_stamp()}"
+    if out_dir.exists() and not out_dir.is_dir():
+        raise CommandError(f"--out {out_dir}: is a file; give a folder")
+    if workers is None and ray_address is None:
+        from . import runtime
+
+        runtime.init("cpu", "f32", None)
+    try:
+        with campaign.open_pool(workers, ray_address) as pool:
+            keys = [campaign.plan_key(mi) for mi in missions]
+            unique = list(dict.fromkeys(keys))
+            echo(f"planning {len(unique)} pre-launch plan(s) on {pool.workers} worker(s) ...")
+            first = [missions[keys.index(k)] for k in unique]
+            plans = dict(
+                zip(unique, campaign.ordered(pool, campaign.plan_task, None, first), strict=True)
+            )
+
+            def fly_all(todo: list[tuple[int, int]]) -> dict:
+                items = [(missions[c], plans[keys[c]], cond, s) for c, s in todo]
+                res = campaign.ordered(
+                    pool,
+                    campaign.error_task,
+                    None,
+                    items,
+                    describe=lambda it: f"config {missions.index(it[0])} seed {it[3]}",
+                )
+                return dict(zip(todo, res, strict=True))
+
+            trials = [campaign.TuneTrial(i, o) for i, o in enumerate(overrides)]
+            tuning = list(range(seed, seed + seeds))
+
+            def evaluate(todo: list[tuple[int, int]]) -> dict:
+                done = fly_all(todo)
+                configs = sorted({c for c, _ in todo})
+                echo(f"rung: {len(configs)} configuration(s), {len(todo)} flights")
+                return done
+
+            best = campaign.successive_halving(trials, tuning, evaluate, min_seeds, eta)
+            held = list(range(seed + seeds, seed + seeds + holdout))
+            if held:
+                check = sorted({0, best.index})
+                done = fly_all([(c, s) for c in check for s in held])
+                for c in check:
+                    trials[c].holdout = [done[c, s][0] for s in held]
+    except campaign.CampaignError as err:
+        raise CommandError(err.message, err.code) from None
+    best_data = campaign.with_overrides(base, best.overrides)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        best_path, table = out_dir / "best.yaml", out_dir / "trials.csv"
+        header = (
+            f"# vpm tune of {mission} ({cond}, seeds {seed}..{seed + seeds - 1}): config "
+            f"{best.index}, median final error {100 * best.median:.1f} cm\n"
+        )
+        best_path.write_text(header + yaml.safe_dump(best_data, sort_keys=False))
+        rows = [t.row() for t in trials]
+        cols = ["config", "rung", "seeds", "median_m", "mean_m", "aborted", "holdout_median_m"]
+        text = ",".join(cols + ["overrides"]) + "\n"
+        for r in rows:
+            text += (
+                ",".join(str(r[k]) for k in cols)
+                + ',"'
+                + json.dumps(r["overrides"]).replace('"', '""')
+                + '"\n'
+            )
+        table.write_text(text)
+    except OSError as err:
+        raise CommandError(f"--out {out_dir}: cannot write ({err.strerror or err})", 1) from None
+    return TuneReport(mission, cond, tuning, held, trials, best, out_dir, best_path, table)
 
 
 # --- validate -------------------------------------------------------------------------------

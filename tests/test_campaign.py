@@ -1,0 +1,176 @@
+"""Campaigns on Ray (`campaign`): a 2-worker run equals the serial one per seed, a killed
+worker's trial is retried, a lost one is reported, and without the extra `--workers` says
+how to install it. Small flights (40 steps, few samples) so that the file stays short."""
+
+import json
+import os
+import sys
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from cli import app
+from vpm_taichi import campaign, commands
+
+SMALL = """
+planner: {samples: 64, offline_iterations: 10, horizon_steps: 40}
+policy: {samples: 32}
+controller: {replan_samples: 32, replan_fit_samples: 32, replan_iterations: 1}
+disturbance: {}
+"""
+
+
+def _mission(tmp_path) -> str:
+    p = tmp_path / "small.yaml"
+    p.write_text(SMALL)
+    return str(p)
+
+
+@pytest.fixture(scope="module")
+def ray_session():
+    """One local Ray (2 CPUs) for the module; the pools join it and leave it running."""
+    ray = pytest.importorskip("ray")
+    import ray.cloudpickle
+
+    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # tasks defined here
+    ray.init(
+        num_cpus=2,
+        include_dashboard=False,
+        log_to_driver=False,
+        object_store_memory=campaign.OBJECT_STORE_BYTES,
+        configure_logging=False,
+    )
+    yield ray
+    ray.shutdown()
+
+
+def test_two_workers_fly_the_serial_trials_bit_for_bit(tmp_path, ray_session):
+    m = _mission(tmp_path)
+    kw = {"condition": "all", "trials": 1, "seed": 5, "fast": True}
+    serial = commands.fly(m, out=tmp_path / "serial", **kw)
+    seen = []
+    dist = commands.fly(
+        m, out=tmp_path / "dist", workers=2, progress=lambda k, n: seen.append((k, n)), **kw
+    )
+    assert seen[-1] == (3, 3)
+    for c, logs in serial.results.items():
+        for a, b in zip(logs, dist.results[c], strict=True):
+            assert a.seed == b.seed and a.final_error == b.final_error
+            np.testing.assert_array_equal(np.array(a.truth), np.array(b.truth))
+            np.testing.assert_array_equal(np.array(a.u), np.array(b.u))
+            assert [r.cost for r in a.replans] == [r.cost for r in b.replans]
+    # the logs and figures land where the serial run's do
+    names = sorted(p.name for p in (tmp_path / "serial").iterdir())
+    assert names == sorted(p.name for p in (tmp_path / "dist").iterdir())
+    assert "compensated-00.rrd" in names and len(dist.figures) == 3
+
+
+def test_plan_sweep_on_two_workers_equals_serial(tmp_path, ray_session):
+    m = _mission(tmp_path)
+    kw = {"iterations": 2, "sweep": True, "sweep_points": 5}
+    serial = commands.plan(m, out=tmp_path / "a.npz", log=tmp_path / "a.rrd", **kw)
+    dist = commands.plan(m, out=tmp_path / "b.npz", log=tmp_path / "b.rrd", workers=2, **kw)
+    assert serial.record["sweep"] == dist.record["sweep"]
+
+
+def _die_once(flag: str, item: int) -> tuple[int, int]:
+    """Kill the worker process the first time any worker runs it (a flag file says so)."""
+    if not os.path.exists(flag):
+        open(flag, "w").close()
+        os._exit(1)
+    return item, os.getpid()
+
+
+def test_a_killed_workers_trial_is_retried(tmp_path, ray_session):
+    flag = str(tmp_path / "died")
+    with campaign.RayPool(2, retries=1) as pool:
+        got = campaign.ordered(pool, _die_once, flag, [0, 1, 2, 3])
+    assert os.path.exists(flag)
+    assert [i for i, _ in got] == [0, 1, 2, 3]
+
+
+def _always_die(context: None, item: int) -> int:
+    os._exit(1)
+
+
+def test_a_trial_that_keeps_killing_its_worker_is_reported(ray_session):
+    with campaign.RayPool(1, retries=1) as pool, pytest.raises(campaign.CampaignError) as err:
+        campaign.ordered(pool, _always_die, None, [7], describe=lambda i: f"trial {i}")
+    assert "trial 7: its worker died 2 times" in err.value.message
+
+
+def test_without_the_extra_workers_says_how_to_install_it(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
+    m = _mission(tmp_path)
+    for args in (
+        ["fly", "-m", m, "--fast", "--workers", "2"],
+        ["plan", "-m", m, "--sweep", "--workers", "2"],
+        ["tune", "-m", m, "--workers", "2"],
+    ):
+        res = CliRunner().invoke(app, args)
+        assert res.exit_code == 2, args
+        lines = res.stderr.strip().splitlines()
+        assert len(lines) == 1 and 'pip install -e ".[cluster]"' in lines[0], lines
+
+
+def test_real_time_flights_are_never_distributed(tmp_path):
+    res = CliRunner().invoke(app, ["fly", "-m", _mission(tmp_path), "--workers", "2"])
+    assert res.exit_code == 2
+    assert len(res.stderr.strip().splitlines()) == 1 and "--fast" in res.stderr
+
+
+def test_successive_halving_keeps_the_best_half_and_adds_seeds():
+    true = {0: 0.5, 1: 0.1, 2: 0.3, 3: 0.2}  # config -> its error on every seed
+    asked = []
+
+    def evaluate(todo):
+        asked.append(todo)
+        return {(c, s): (true[c] + 0.001 * s, None) for c, s in todo}
+
+    trials = [campaign.TuneTrial(i, {"k": i}) for i in range(4)]
+    best = campaign.successive_halving(trials, list(range(8)), evaluate, min_seeds=2)
+    assert best.index == 1
+    assert [len(t) for t in asked] == [8, 4, 0 + 4]  # 4×2 seeds, 2 × 2 more, 1 × 4 more
+    assert [t.rung for t in trials] == [0, 2, 0, 1] and len(best.errors) == 8
+
+
+def test_grid_parsing_and_bad_specs():
+    g = campaign.parse_grid(["planner.noise_std=2,3", "policy.final_weights=[[1,2],[3,4]]"])
+    assert g == {"planner.noise_std": [2, 3], "policy.final_weights": [[1, 2], [3, 4]]}
+    assert len(campaign.configurations(g, None)) == 4
+    assert len(campaign.configurations(g, 3)) == 3
+    for bad in ("noise_std=2", "planner.noise_std", "planner.noise_std=[2"):
+        with pytest.raises(ValueError, match="--grid"):
+            campaign.parse_grid([bad])
+
+
+def test_vpm_tune_writes_the_best_mission_and_the_table(tmp_path):
+    out, js = tmp_path / "tune", tmp_path / "tune.json"
+    res = CliRunner().invoke(
+        app,
+        [
+            "tune",
+            "-m",
+            _mission(tmp_path),
+            "--grid",
+            "planner.noise_std=[3.0, 1.0]",
+            "--seeds",
+            "2",
+            "--min-seeds",
+            "1",
+            "--holdout",
+            "1",
+            "--out",
+            str(out),
+            "--json",
+            str(js),
+        ],
+    )
+    assert res.exit_code == 0, res.stderr
+    summary = json.loads(js.read_text())
+    assert len(summary["trials"]) == 3 and summary["at_least_as_good"] is not None
+    best = commands.load(str(out / "best.yaml"), {})
+    assert best.planner.horizon_steps == 40
+    rows = (out / "trials.csv").read_text().splitlines()
+    assert len(rows) == 4 and rows[0].startswith("config,rung")

@@ -1,0 +1,400 @@
+"""Campaigns: many independent trials (lock-step flights, sweep chunks, tuning runs) on a pool
+of workers — in this process, or on Ray (the optional `cluster` extra, imported only here and
+only when asked for).
+
+A trial is a pure function of its inputs: `task(context, item)` with `context` shared by all
+of a campaign's trials (the mission and the pre-launch plan, shipped once per campaign) and
+`item` naming the one trial (condition and seed). `--fast` flights are deterministic for a
+seed and their kernels are per instance (no reduction across threads), so a trial flown on a
+worker with one Taichi thread equals, bit for bit, the same trial flown serially on all
+cores; the tests check it.
+
+`RayPool` starts K actors (one CPU each); each initializes Taichi once, compiles its kernels
+on its first trial and flies many. Results come back as they finish (`map` yields
+`(index, result)`), so the caller streams logs and a progress bar and orders them at the
+end. A worker that dies (killed, out of memory, a node lost) is restarted by Ray and its
+trial retried, `retries` times; after that, or when a trial raises, `map` raises
+`CampaignError` naming the trial: a trial is never dropped silently.
+
+`tune` is successive halving over seeds (Jamieson & Talwalkar 2016; ASHA's synchronous
+form): every configuration flies the first `min_seeds` seeds, the best 1/η by median final
+error fly η times as many, until one is left or all seeds are flown. It is written on
+this module's pools rather than Ray Tune: a trial here is a ~5 s flight, the resource is
+the seed count, and the pools already give the retries and the ordering; Ray Tune would add
+a scheduler, its own result folders and its own process model for the same search.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+#: What `--workers` without the extra prints (one line, exit 2).
+INSTALL_HINT = (
+    "--workers and --ray-address need Ray, the optional `cluster` extra: "
+    'pip install -e ".[cluster]"'
+)
+
+#: Local Ray's shared-memory object store: trials return flight logs of ~0.3 MB.
+OBJECT_STORE_BYTES = 256 * 2**20
+
+
+class CampaignError(Exception):
+    """A campaign that cannot run or lost a trial: one-line `message`, exit `code`."""
+
+    def __init__(self, message: str, code: int = 1) -> None:
+        super().__init__(message)
+        self.message, self.code = message, code
+
+
+def import_ray():
+    """The `ray` module, or CampaignError(INSTALL_HINT, 2) when the extra is not installed."""
+    try:
+        import ray
+    except ImportError:
+        raise CampaignError(INSTALL_HINT, 2) from None
+    return ray
+
+
+Task = Callable[[Any, Any], Any]
+
+
+class Pool(Protocol):
+    workers: int
+
+    def map(
+        self, task: Task, context: Any, items: Sequence, describe: Callable[[Any], str] = str
+    ) -> Iterator[tuple[int, Any]]: ...
+
+    def close(self) -> None: ...
+
+
+class SerialPool:
+    """The trials one after another in this process (its Taichi runtime, already started)."""
+
+    workers = 1
+
+    def map(
+        self, task: Task, context: Any, items: Sequence, describe: Callable[[Any], str] = str
+    ) -> Iterator[tuple[int, Any]]:
+        for i, item in enumerate(items):
+            yield i, task(context, item)
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self) -> SerialPool:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class _Worker:
+    """A Ray actor's body: Taichi on the CPU in f32 with `threads` threads, started once."""
+
+    def __init__(self, threads: int, precision: str = "f32") -> None:
+        import os
+
+        os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")
+        from . import runtime
+
+        runtime.init("cpu", precision, threads)  # type: ignore[arg-type]
+
+    def run(self, task: Task, context: Any, item: Any) -> Any:
+        return task(context, item)
+
+
+class RayPool:
+    """K Ray actors, one CPU and one Taichi thread each. `address` None starts a local Ray
+    with `workers` CPUs; otherwise it joins that cluster (`workers` None: one actor per CPU
+    of the cluster). Close it (or use it as a context manager) to end the actors."""
+
+    def __init__(
+        self,
+        workers: int | None,
+        address: str | None = None,
+        retries: int = 2,
+        precision: str = "f32",
+    ) -> None:
+        ray = import_ray()
+        self.ray, self.retries = ray, retries
+        self._started = not ray.is_initialized()
+        if self._started:
+            try:
+                if address is None:
+                    ray.init(
+                        num_cpus=workers,
+                        include_dashboard=False,
+                        log_to_driver=False,
+                        object_store_memory=OBJECT_STORE_BYTES,
+                        configure_logging=False,
+                    )
+                else:
+                    ray.init(address=address, log_to_driver=False, configure_logging=False)
+            except (ConnectionError, RuntimeError, ValueError) as err:
+                where = f"the Ray cluster at {address}" if address else "a local Ray"
+                raise CampaignError(f"cannot start {where}: {str(err)[:120]}") from None
+        cpus = int(ray.cluster_resources().get("CPU", 1))
+        self.workers = workers or max(1, cpus)
+        actor = ray.remote(num_cpus=1, max_restarts=retries, max_task_retries=retries)(_Worker)
+        self.actors = [actor.remote(1, precision) for _ in range(self.workers)]
+
+    def map(
+        self, task: Task, context: Any, items: Sequence, describe: Callable[[Any], str] = str
+    ) -> Iterator[tuple[int, Any]]:
+        """Run task(context, item) for every item, one in flight per actor; yield
+        (index, result) as each finishes."""
+        ray = self.ray
+        shared = ray.put(context)
+        queue = deque(enumerate(items))
+        idle = list(self.actors)
+        running: dict = {}
+        while queue or running:
+            while queue and idle:
+                actor = idle.pop()
+                i, item = queue.popleft()
+                running[actor.run.remote(task, shared, item)] = (i, item, actor)
+            done, _ = ray.wait(list(running), num_returns=1)
+            for ref in done:
+                i, item, actor = running.pop(ref)
+                try:
+                    result = ray.get(ref)
+                except ray.exceptions.RayActorError as err:
+                    raise CampaignError(
+                        f"{describe(item)}: its worker died {self.retries + 1} times "
+                        f"({type(err).__name__}); nothing after it was kept"
+                    ) from None
+                except ray.exceptions.RayTaskError as err:
+                    cause = err.as_instanceof_cause()
+                    raise CampaignError(f"{describe(item)} failed: {_last_line(cause)}") from None
+                idle.append(actor)
+                yield i, result
+
+    def close(self) -> None:
+        for a in getattr(self, "actors", []):
+            self.ray.kill(a)
+        self.actors = []
+        if self._started and self.ray.is_initialized():
+            self.ray.shutdown()
+
+    def __enter__(self) -> RayPool:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _last_line(err: BaseException) -> str:
+    lines = [s for s in str(err).strip().splitlines() if s.strip()]
+    return (lines[-1] if lines else type(err).__name__)[:160]
+
+
+def open_pool(workers: int | None, address: str | None) -> RayPool | SerialPool:
+    """A RayPool when `workers` or `address` is given, else the serial pool."""
+    if workers is None and address is None:
+        return SerialPool()
+    return RayPool(workers, address)
+
+
+def ordered(pool: Pool, task: Task, context: Any, items: Sequence, **kw: Any) -> list:
+    """pool.map's results in the order of `items`."""
+    out: list = [None] * len(items)
+    for i, r in pool.map(task, context, items, **kw):
+        out[i] = r
+    return out
+
+
+# --- the tasks a worker runs (module functions: Ray ships them by reference) ---------------
+
+
+def fly_trial(context: tuple, item: tuple[str, int]):
+    """One lock-step flight: context (mission, pre-launch plan), item (condition, seed) →
+    flight.FlightLog, the same as `flight.fly(m, condition=, seed=, fast=True, plan=)`."""
+    from .flight import fly
+
+    m, plan = context
+    condition, seed = item
+    return fly(m, condition=condition, seed=seed, fast=True, plan=plan)
+
+
+def sweep_chunk(context: tuple, x_dot: np.ndarray):
+    """The initial-ẋ sweep of `vpm plan --sweep` over some of its points: context (mission,
+    plan, FD gains) → perching.Sweep for those points (its rollouts are per instance, so a
+    chunk's rows equal the whole sweep's)."""
+    from . import perching, scenarios
+
+    m, plan, fd_gains = context
+    sim = scenarios.simulator_for(m)
+    planner = perching.PerchPlanner(sim, m.perch_settings())
+    base = sim.initial_state(np.asarray(m.simulation.initial_state, float))
+    ring = perching.ring_from(m.disturbance, sim.dt)
+    return perching.sweep_initial_speed(planner, base, plan, fd_gains, np.asarray(x_dot), ring)
+
+
+def merge_sweeps(parts: Sequence):
+    """One perching.Sweep from chunks in the order of their points."""
+    from .perching import Sweep
+
+    first = parts[0]
+
+    def cat(name: str) -> dict[str, np.ndarray]:
+        return {
+            k: np.concatenate([getattr(p, name)[k] for p in parts]) for k in getattr(first, name)
+        }
+
+    return Sweep(
+        np.concatenate([p.x_dot for p in parts]),
+        first.nominal_x_dot,
+        first.tolerance,
+        cat("cost"),
+        cat("error"),
+        cat("tracking"),
+        cat("traj"),
+    )
+
+
+def sweep_chunks(x_dot: np.ndarray, workers: int) -> list[np.ndarray]:
+    """The sweep's points in `workers` contiguous chunks (none empty)."""
+    return [c for c in np.array_split(np.asarray(x_dot), max(1, workers)) if len(c)]
+
+
+def plan_task(context: None, m) -> Any:
+    """The pre-launch plan of mission m (flight.offline_plan)."""
+    from . import flight, perching, scenarios
+
+    return flight.offline_plan(
+        m, perching.PerchPlanner(scenarios.simulator_for(m), m.perch_settings())
+    )
+
+
+def error_task(context: None, item: tuple) -> tuple[float, str | None]:
+    """One tuning flight: item (mission, plan, condition, seed) → (final error [m], abort)."""
+    from .flight import fly
+
+    m, plan, condition, seed = item
+    log = fly(m, condition=condition, seed=seed, fast=True, plan=plan, record_wake=False)
+    return log.final_error, log.aborted
+
+
+# --- tuning ---------------------------------------------------------------------------------
+
+
+def parse_grid(specs: Iterable[str]) -> dict[str, list]:
+    """`section.key=[v1, v2]` or `section.key=v1,v2` (YAML values) → {"section.key": [...]}.
+    ValueError with the spec at fault."""
+    import yaml
+
+    grid: dict[str, list] = {}
+    for spec in specs:
+        key, sep, values = spec.partition("=")
+        key = key.strip()
+        if not sep or key.count(".") != 1 or not values.strip():
+            raise ValueError(f"--grid {spec!r}: expected section.key=[v1, v2, ...]")
+        text = values.strip()
+        if not text.startswith("["):
+            text = f"[{text}]"
+        try:
+            parsed = yaml.safe_load(text)
+        except yaml.YAMLError:
+            raise ValueError(f"--grid {spec!r}: the values are not a YAML list") from None
+        if not isinstance(parsed, list) or not parsed:
+            raise ValueError(f"--grid {spec!r}: the values are not a YAML list")
+        grid[key] = parsed
+    return grid
+
+
+def configurations(grid: dict[str, list], samples: int | None, seed: int = 0) -> list[dict]:
+    """The grid's product as override dicts; `samples` < its size: that many drawn at random
+    without replacement (fixed `seed`), in grid order."""
+    keys = list(grid)
+    combos = [dict(zip(keys, vs, strict=True)) for vs in itertools.product(*grid.values())]
+    if samples is not None and samples < len(combos):
+        pick = np.random.default_rng(seed).choice(len(combos), samples, replace=False)
+        combos = [combos[i] for i in sorted(pick)]
+    return combos
+
+
+def with_overrides(data: dict, overrides: dict) -> dict:
+    """A mission's model_dump with `section.key` values replaced (a copy)."""
+    out = json.loads(json.dumps(data))
+    for dotted, value in overrides.items():
+        section, key = dotted.split(".")
+        if out.get(section) is None:
+            out[section] = {}
+        out[section][key] = value
+    return out
+
+
+def plan_key(m) -> str:
+    """What a pre-launch plan depends on: configurations with equal keys share one plan."""
+    d = m.model_dump(mode="json")
+    keep = {k: d[k] for k in ("glider", "model", "simulation", "planner", "policy")}
+    keep["link_latency_s"] = d["controller"]["link_latency_s"]
+    return json.dumps(keep, sort_keys=True)
+
+
+@dataclass
+class TuneTrial:
+    """One configuration: its overrides, the seeds it flew and their final errors [m]."""
+
+    index: int
+    overrides: dict
+    errors: dict[int, float] = field(default_factory=dict)  # seed -> final error [m]
+    aborted: int = 0
+    rung: int = 0  # the last rung it reached
+    holdout: list[float] | None = None
+
+    @property
+    def median(self) -> float:
+        e = [v for v in self.errors.values() if math.isfinite(v)]
+        return float(np.median(e)) if e else math.inf
+
+    def row(self) -> dict:
+        return {
+            "config": self.index,
+            "overrides": self.overrides,
+            "rung": self.rung,
+            "seeds": len(self.errors),
+            "median_m": self.median,
+            "mean_m": float(np.mean(list(self.errors.values()))) if self.errors else None,
+            "aborted": self.aborted,
+            "holdout_median_m": float(np.median(self.holdout)) if self.holdout else None,
+        }
+
+
+def successive_halving(
+    trials: list[TuneTrial],
+    seeds: Sequence[int],
+    evaluate: Callable[[list[tuple[int, int]]], dict[tuple[int, int], tuple[float, str | None]]],
+    min_seeds: int,
+    eta: int = 2,
+) -> TuneTrial:
+    """Rung r flies the survivors on the first min_seeds·ηʳ seeds (only the seeds they have
+    not flown), ranks them by median final error (ties: grid order) and keeps the best 1/η;
+    it stops when one survives or every seed is flown. `evaluate([(config, seed)])` →
+    {(config, seed): (error, abort)}. Returns the best; every trial keeps its rung."""
+    alive = list(trials)
+    n = min(min_seeds, len(seeds))
+    rung = 0
+    while True:
+        todo = [(t.index, s) for t in alive for s in seeds[:n] if s not in t.errors]
+        by_index = {t.index: t for t in alive}
+        for (ci, s), (err, aborted) in evaluate(todo).items():
+            by_index[ci].errors[s] = err
+            by_index[ci].aborted += aborted is not None
+        for t in alive:
+            t.rung = rung
+        alive.sort(key=lambda t: (t.median, t.index))
+        if len(alive) == 1 or n >= len(seeds):
+            return alive[0]
+        alive = alive[: max(1, math.ceil(len(alive) / eta))]
+        n = min(len(seeds), n * eta)
+        rung += 1
