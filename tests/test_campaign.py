@@ -31,9 +31,9 @@ def _mission(tmp_path) -> str:
 def ray_session():
     """One local Ray (2 CPUs) for the module; the pools join it and leave it running."""
     ray = pytest.importorskip("ray")
-    import ray.cloudpickle
+    from ray import cloudpickle
 
-    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # tasks defined here
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])  # tasks defined here
     ray.init(
         num_cpus=2,
         include_dashboard=False,
@@ -169,8 +169,9 @@ def test_vpm_tune_writes_the_best_mission_and_the_table(tmp_path):
     )
     assert res.exit_code == 0, res.stderr
     summary = json.loads(js.read_text())
-    assert len(summary["trials"]) == 3 and summary["at_least_as_good"] is not None
+    # noise_std 3.0 is the mission's own: flown once, as configuration 0
+    assert len(summary["trials"]) == 2 and summary["at_least_as_good"] is not None
     best = commands.load(str(out / "best.yaml"), {})
     assert best.planner.horizon_steps == 40
     rows = (out / "trials.csv").read_text().splitlines()
-    assert len(rows) == 4 and rows[0].startswith("config,rung")
+    assert len(rows) == 3 and rows[0].startswith("config,rung")

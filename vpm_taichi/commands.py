@@ -911,7 +911,8 @@ def tune(
 ) -> TuneReport:
     """Search the grid of mission settings (`section.key=[v1, v2]`) for the lowest median
     lock-step SITL final error over seeds seed..seed+seeds−1 by successive halving
-    (`campaign.successive_halving`), the mission as given always among them; fly the best and
+    (`campaign.successive_halving`), the mission as given always among them (grid points equal
+    to it or to an earlier point are flown once); fly the best and
     the given mission on `holdout` further seeds; write the best mission (YAML) and the table
     of trials (CSV) to `out`. On Ray with `workers` / `ray_address`, else in this process."""
     import yaml
@@ -933,12 +934,18 @@ def tune(
         raise CommandError(f"condition {cond}: mission {mission} has no disturbance section")
     base = m.model_dump(mode="json")
     overrides = [{}] + campaign.configurations(space, samples, seed)
-    missions = []
+    missions, kept, seen = [], [], set()
     for o in overrides:
         try:
-            missions.append(parse_mission(campaign.with_overrides(base, o), f"--grid {o}"))
+            mi = parse_mission(campaign.with_overrides(base, o), f"--grid {o}")
         except MissionError as err:
             raise CommandError(str(err)) from None
+        same = json.dumps(mi.model_dump(mode="json"), sort_keys=True)
+        if same not in seen:  # a grid point equal to the mission (or to an earlier point)
+            seen.add(same)
+            missions.append(mi)
+            kept.append(o)
+    overrides = kept
     out_dir = out or LOG_DIR / f"tune-{run_stamp()}"
     if out_dir.exists() and not out_dir.is_dir():
         raise CommandError(f"--out {out_dir}: is a file; give a folder")
