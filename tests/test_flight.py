@@ -178,13 +178,21 @@ def test_bad_mission_for_fly_exits_2(tmp_path):
 
 
 def test_oracle_condition_injects_the_true_ring_when_fired():
-    m = _mission()
+    """Fired in flight: the oracle injects it at the next frame, before the sensor hears it;
+    fired before launch (the mission's): at launch, and compensated also knows it then."""
+    d = load_mission("perch_disturbed.yaml").disturbance.model_dump()
+    d["inject_time"] = 0.05
+    m = _mission(disturbance=d)
     sim = scenarios.simulator_for(m)
     plan = flight.offline_plan(m, perching.PerchPlanner(sim, m.perch_settings()))
     log = flight.fly(m, condition="oracle", seed=2, fast=True, plan=plan, record_wake=False)
-    assert log.aborted is None
+    assert log.aborted is None and log.ring_fired_t > 0
     assert log.ring_fired_t <= log.injected_t < log.ring_fired_t + 1.5 / 120  # the next frame
     assert log.trigger_t > log.injected_t  # the sensor only hears it later
+    m = _mission()
+    for condition in ("oracle", "compensated"):
+        log = flight.fly(m, condition=condition, seed=2, fast=True, plan=plan, record_wake=False)
+        assert log.ring_fired_t < log.trigger_t < 0.0 and log.injected_t == 0.0
 
 
 def test_the_sensor_hears_a_ring_fired_at_launch_at_once():
@@ -351,3 +359,19 @@ def test_ring_bound_needs_a_disturbance():
     res = CliRunner().invoke(app, ["plan", "-m", "perch.yaml", "--ring-bound"])
     assert res.exit_code == 2
     assert "disturbance" in res.output and "Traceback" not in res.output
+
+
+def test_knowing_the_ring_perches_in_the_ideal_world():
+    """The disturbed perch's regression (deterministic: `sitl: {ideal: true}`, the shipped
+    planner): the ring heard on the launcher, the compensated controller ends under 12 cm;
+    blind to it, the same controller ends over 20 cm off."""
+    data = load_mission("perch_disturbed.yaml").model_dump()
+    data["sitl"] = {"ideal": True}
+    m = parse_mission(data)
+    sim = scenarios.simulator_for(m)
+    plan = flight.offline_plan(m, perching.PerchPlanner(sim, m.perch_settings()))
+    err = {
+        c: flight.fly(m, condition=c, seed=0, fast=True, plan=plan, record_wake=False).final_error
+        for c in ("compensated", "uncompensated")
+    }
+    assert err["compensated"] < 0.12 < 0.20 < err["uncompensated"], err

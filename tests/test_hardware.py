@@ -130,12 +130,11 @@ def test_pressure_trigger_fires_once_above_the_running_baseline():
 
 
 def test_pressure_trigger_is_armed_at_launch_by_readings_before_it():
-    """Readings on the launcher build the baseline but never fire; the first reading in flight
-    over threshold fires (without them the 10-reading warm-up would blind it for 0.1 s)."""
+    """Readings on the launcher build the baseline, so the first reading in flight over the
+    threshold fires; a trigger started at launch is blind for its 10-reading warm-up."""
     armed, cold = PressureTrigger(15.0, 1.0), PressureTrigger(15.0, 1.0)
-    for i in range(100):
-        armed.settle(-1.0 + 0.01 * i, 100.0 + (30.0 if i == 50 else 0.0))  # a gust on the ground
-    assert armed.fired_at is None and armed.baseline == pytest.approx(100.0, abs=0.5)
+    assert not any(armed.update(-1.0 + 0.01 * i, 100.0) for i in range(100))
+    assert armed.baseline == pytest.approx(100.0)
     flight = [(0.01 * k, 100.0 + (20.0 if k >= 2 else 0.0)) for k in range(12)]
     assert [t for t, p in flight if armed.update(t, p)] == [pytest.approx(0.02)]
     assert [t for t, p in flight if cold.update(t, p)] == [pytest.approx(0.10)]

@@ -578,7 +578,8 @@ def ring_bound(
     ring = perching.ring_from(d, sim.dt)
     # the trigger fires when the centre is `offset` short of the sensor (one reading late)
     travel = math.dist(d.center, d.sensor_position) - math.hypot(*d.offset_from_sensor)
-    act = d.inject_time + max(travel, 0.0) / d.speed + 0.01 + m.controller.planning_latency_s
+    heard = d.inject_time + max(travel, 0.0) / d.speed + 0.01
+    act = max(heard, 0.0) + m.controller.planning_latency_s  # heard on the launcher: at launch
     k_act = int(math.ceil(act / sim.dt - 1e-9))
     setup = m.world_setup()
     target = np.asarray(s.target_state)

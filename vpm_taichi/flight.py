@@ -289,11 +289,14 @@ class _Flight:
         t0_wall, last_wall = time.perf_counter(), None
         if self.world is None:
             t0 = _wait_for_launch(self.mocap, self.est, self.cfg, self.link, self.trigger, on_armed)
+            if self.trigger.fired_at is not None:
+                self.trigger.fired_at -= t0  # on the flight's clock
         else:
             t0 = 0.0
             self.settle_sensor()
             if on_armed is not None:
                 on_armed("launch: the simulated glider leaves the launcher")
+        self.heard_before_launch()
         k = 0
         while (frame := self.pose(k, t0, t0_wall)) is not None:
             t, x, z, th = frame
@@ -353,14 +356,26 @@ class _Flight:
             self.log.wake.append((t, v.vortices[0, :, live].copy(), v.disturbance_active[0].copy()))
 
     def settle_sensor(self) -> None:
-        """SITL: the sensor's readings before launch reach the trigger's baseline through the
-        link, as on hardware while the glider waits on the launcher."""
+        """SITL: the sensor's readings before launch reach the trigger through the link, as
+        on hardware while the glider waits on the launcher (`_wait_for_launch`)."""
         readings = self.world.prelaunch_pressures()
-        for p in readings:
+        for _, p in readings:
             self.world.relay.send_pressure(p)
         got = self.link.pressures(wait_for=len(readings) if self.fast else 0)
-        for i, p in enumerate(got):
-            self.trigger.settle(0.01 * (i - len(got)), p)
+        for (t, _), p in zip(readings, got, strict=False):
+            self.log.pressure.append((t, p))
+            self.trigger.update(t, p)
+
+    def heard_before_launch(self) -> None:
+        """A ring the trigger heard on the launcher (at t < 0) enters the model at launch,
+        where it has flown since (compensated); the first frame replans with it."""
+        t_trig = self.trigger.fired_at
+        if t_trig is None:
+            return
+        self.log.trigger_t = t_trig
+        if self.condition == "compensated" and self.detected is not None:
+            self.nmpc.inject_ring(self.detected.after(-t_trig))
+            self.log.injected_t, self.event = 0.0, "ring"
 
     def sense_ring(self, t: float) -> None:
         """Pressure sensor → trigger → the characterized ring enters the model (compensated);
@@ -384,7 +399,7 @@ class _Flight:
             and world.fired
             and not self.oracle_done
         ):
-            self.nmpc.inject_ring(world.ring.ring)
+            self.nmpc.inject_ring(world.ring_now(t))
             self.oracle_done, log.injected_t, self.event = True, t, "ring"
 
     def replan(self, t: float, x_hat: np.ndarray) -> None:
@@ -494,13 +509,13 @@ def _wait_for_launch(
     on_armed=None,
 ) -> float:
     """Arm: track the glider on the launcher until ẋ exceeds the launch speed; the pressure
-    readings meanwhile set the trigger's baseline. A pose that is not finite is a
-    HardwareError here (a NaN ẋ would never exceed it: armed forever)."""
+    readings meanwhile set the trigger's baseline (and may hear a ring fired early). A pose
+    that is not finite is a HardwareError here (a NaN ẋ would never exceed it: armed forever)."""
     first = None
     while True:
         pose = mocap.next_pose(timeout=max(cfg.stale_mocap_s, 1.0))
         for p in link.pressures():
-            trigger.settle(pose.t, p)
+            trigger.update(pose.t, p)
         if not all(math.isfinite(v) for v in (pose.x, pose.z, pose.theta)):
             raise HardwareError(
                 f"mocap pose not finite on the launcher: {_pose(pose.x, pose.z, pose.theta)}"

@@ -177,23 +177,14 @@ class PressureTrigger:
         self.fired_at: float | None = None
         self._last_t: float | None = None
 
-    def settle(self, t: float, pascal: float) -> None:
-        """Feed a reading taken before launch: it builds the baseline (and counts towards the
-        warm-up) but never fires, so the trigger is armed from the launch on."""
-        if self.fired_at is None:
-            self._step(t, pascal, can_fire=False)
-
     def update(self, t: float, pascal: float) -> bool:
         """Feed a reading at time t [s]; True on the reading that fires."""
         if self.fired_at is not None:
             return False
-        return self._step(t, pascal, can_fire=True)
-
-    def _step(self, t: float, pascal: float, can_fire: bool) -> bool:
         if self.baseline is None:
             self.baseline, self._last_t = pascal, t
         self.count += 1
-        if can_fire and self.count > self.warmup and pascal - self.baseline > self.threshold:
+        if self.count > self.warmup and pascal - self.baseline > self.threshold:
             self.fired_at = t
             return True
         a = 1.0 - math.exp(-max(t - self._last_t, 0.0) / self.tau)

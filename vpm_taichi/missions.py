@@ -172,7 +172,7 @@ class DisturbanceSection(_Strict):
     cut: Literal["fade", "instant"] = "fade"  # cut by the wing: fade over d/U, or the paper's
     center: tuple[float, float] = (2.5, -2.5)
     direction_deg: float = 90.0
-    inject_time: Annotated[float, Field(ge=0)] = 0.05
+    inject_time: Annotated[float, Field(ge=-5, le=60)] = 0.05  # s after launch (< 0: before)
     sensor_position: tuple[float, float] = (2.5, -2.0)
     sensor_facing_deg: float = -90.0  # the sensor's outward normal (here: facing down)
     offset_from_sensor: tuple[float, float] = (0.0, -0.225)  # `vpm fly --characterize`

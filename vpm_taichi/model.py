@@ -249,6 +249,17 @@ class Ring:
         """The same ring with its centre at `center`."""
         return replace(self, center=(float(center[0]), float(center[1])))
 
+    def after(self, seconds: float) -> Ring:
+        """The ring `seconds` later, flown free at its speed (a pair with imposed translation
+        moves exactly so; the paper's pair self-propels at it)."""
+        travel = self.speed * seconds
+        return self.at(
+            (
+                self.center[0] + travel * math.cos(self.direction),
+                self.center[1] + travel * math.sin(self.direction),
+            )
+        )
+
 
 def pair_positions(
     center: tuple[float, float], direction: float, separation: float

@@ -380,10 +380,14 @@ def sweep_initial_speed(
 
 
 def ring_from(disturbance, dt: float, start_time: float = 0.0) -> RingEvent | None:
-    """The mission's ring as an event relative to a plan starting at `start_time` [s]."""
+    """The mission's ring as an event relative to a plan starting at `start_time` [s]; one
+    fired before it enters at step 0, where it has flown by then."""
     if disturbance is None:
         return None
-    return RingEvent(int(round((disturbance.inject_time - start_time) / dt)), disturbance.ring())
+    lead = disturbance.inject_time - start_time
+    if lead < 0:
+        return RingEvent(0, disturbance.ring().after(-lead))
+    return RingEvent(int(round(lead / dt)), disturbance.ring())
 
 
 def with_prefix(prefix: np.ndarray | None, u: np.ndarray) -> np.ndarray:

@@ -78,12 +78,12 @@ def run(
     state = sim.initial_state(x0 if kinematics is None else kinematics[0])
     inject = None
     if disturbance is not None:
-        inject = min(int(round(disturbance.inject_time / sim.dt)), steps)
+        inject = min(max(int(round(disturbance.inject_time / sim.dt)), 0), steps)
     cuts = sorted({0, steps, *range(0, steps, chunk), *([inject] if inject is not None else [])})
     parts, gamma = [], None
     for a, b in itertools.pairwise(cuts):
-        if a == inject:
-            gamma = sim.inject(state, disturbance.ring())
+        if a == inject:  # a ring fired before the start enters where it has flown by then
+            gamma = sim.inject(state, disturbance.ring().after(max(-disturbance.inject_time, 0.0)))
         sl = slice(a, b)
         parts.append(
             sim.rollout(

@@ -22,7 +22,7 @@ import numpy as np
 from . import numpy_model
 from .glider import PHI, THETA, GliderParams, X, Z
 from .hardware import ElevatorCalibration
-from .model import Ring, VPMParams
+from .model import Ring, VPMParams, pair_positions, ring_pair
 from .protocol import CHANNELS, FrameDecoder, ProtocolError, encode_pressure
 from .rollout import Simulator
 
@@ -143,6 +143,16 @@ class SimRelay:
 PRELAUNCH_READINGS = 100  # 1 s at 100 Hz: the trigger's baseline is set before launch
 
 
+def ring_velocity(ring: Ring, point: tuple[float, float], wake_core: float) -> np.ndarray:
+    """The velocity (2,) the ring's planar pair induces at `point`, alone (regularized)."""
+    core = wake_core if ring.core_radius is None else ring.core_radius
+    gamma = ring_pair(ring.model, ring.cut, ring.speed, ring.separation, core)[0]
+    plus, minus = pair_positions(ring.center, ring.direction, ring.separation)
+    vort = np.array([[[plus[0], minus[0]], [plus[1], minus[1]], [gamma, -gamma],
+                      [core**4, core**4]]])  # fmt: skip
+    return numpy_model.free_velocity(np.array([[point]], float), vort)[0, 0]
+
+
 @dataclass
 class RingShot:
     """The ring the simulated operator fires at `t_fire` [s]."""
@@ -169,18 +179,38 @@ class SimWorld:
         c = setup.cannon
         self.ring = None
         if disturbed and c is not None:
-            t_fire = max(0.0, c.inject_time + rng.normal(0.0, s.operator_jitter_s))
+            t_fire = c.inject_time + rng.normal(0.0, s.operator_jitter_s)
             self.ring = RingShot(t_fire, c.ring)
         self.fired = False
+        if self.ring is not None and self.ring.t_fire <= 0.0:  # fired before launch
+            self.truth.inject(self.state, self.ring_now(0.0))
+            self.fired = True
         # the sensor's readings before launch: their own stream, so that the flight's draws
         # (launch, mocap, pressure in flight) do not depend on how many were taken
         self._prelaunch_rng = np.random.default_rng(rng.bit_generator.seed_seq.spawn(1)[0])
 
-    def prelaunch_pressures(self, n: int = PRELAUNCH_READINGS) -> list[float]:
-        """The pressure sensor's last `n` readings on the ground before launch (100 Hz): the
-        noise about the still air's zero (no ring is fired before launch)."""
-        noise_pa = self.setup.config.pressure_noise_pa
-        return [float(v) for v in self._prelaunch_rng.normal(0.0, noise_pa, n)]
+    def prelaunch_pressures(self, n: int = PRELAUNCH_READINGS) -> list[tuple[float, float]]:
+        """The pressure sensor's last `n` readings (t [s], Pa) before launch, at 100 Hz: the
+        still air's noise, and the ring's flow once it is fired before launch (the ring alone:
+        the glider waits on its launcher)."""
+        c, noise_pa = self.setup.cannon, self.setup.config.pressure_noise_pa
+        out = []
+        for k, noise in enumerate(self._prelaunch_rng.normal(0.0, noise_pa, n)):
+            t = 0.01 * (k - n)
+            p = 0.0
+            if self.ring is not None and t >= self.ring.t_fire:
+                ring = self.ring.ring.after(t - self.ring.t_fire)
+                u = ring_velocity(ring, c.sensor_position, self.truth.layout.core_radius)
+                towards = -(u[0] * math.cos(c.sensor_facing) + u[1] * math.sin(c.sensor_facing))
+                p = 0.5 * self.setup.glider.air_density * max(towards, 0.0) ** 2
+            out.append((t, float(p + noise)))
+        return out
+
+    def ring_now(self, t: float) -> Ring | None:
+        """The fired ring where it is at time t (as it flies free), or None before it fires."""
+        if self.ring is None or t < self.ring.t_fire:
+            return None
+        return self.ring.ring.after(t - self.ring.t_fire)
 
     def advance(self, t_to: float) -> None:
         """Step the truth glider until its time covers t_to (poses are interpolated within a
@@ -188,7 +218,8 @@ class SimWorld:
         dt = self.truth.dt
         while self.t < t_to - 1e-9:
             if self.ring is not None and not self.fired and self.t >= self.ring.t_fire:
-                self.truth.inject(self.state, self.ring.ring)
+                # where it has flown since it was fired (within this step, or before launch)
+                self.truth.inject(self.state, self.ring_now(self.t))
                 self.fired = True
             phi = self.state.glider[0, PHI]
             u = np.clip((self.relay.target(self.t) - phi) / dt, -self.rate_max, self.rate_max)
@@ -248,9 +279,10 @@ def fly_open_loop(
     rates = np.repeat(np.asarray(u, float), per)[None, :]
     state = sim.initial_state(np.asarray(setup.launch_state, float))
     if fire_time is not None and setup.cannon is not None:
-        k = min(int(round(fire_time / truth_dt)), rates.shape[1])
-        sim.rollout(state, rates[:, :k])
-        sim.inject(state, setup.cannon.ring)
+        k = min(max(int(math.ceil(fire_time / truth_dt - 1e-9)), 0), rates.shape[1])
+        if k > 0:
+            sim.rollout(state, rates[:, :k])
+        sim.inject(state, setup.cannon.ring.after(k * truth_dt - fire_time))
         rates = rates[:, k:]
     sim.rollout(state, rates)
     return state.glider[0].copy()
@@ -297,7 +329,8 @@ def characterize_ring(
         raise ValueError("the mission has no disturbance to characterize")
     away = np.asarray(setup.launch_state, float)
     away[X] -= 100.0
-    bench = replace(setup, launch_state=tuple(away))
+    # the bench fires after the sensors' baselines are set, whatever the flights' fire time
+    bench = replace(setup, launch_state=tuple(away), cannon=replace(c, inject_time=0.2))
     e = np.array([math.cos(c.ring.direction), math.sin(c.ring.direction)])
     sensors = [np.asarray(c.sensor_position, float), c.sensor_position + baseline_m * e]
     rho, dt = setup.glider.air_density, 0.01
@@ -307,14 +340,15 @@ def characterize_ring(
         world = SimWorld(bench, np.random.default_rng(seed + i), disturbed=True)
         trigs = [PressureTrigger(trigger_pa, trigger_tau_s) for _ in sensors]
         for trig in trigs:
-            for k, p in enumerate(world.prelaunch_pressures()):
-                trig.settle(dt * (k - PRELAUNCH_READINGS), p)
+            for t_k, p in world.prelaunch_pressures():
+                trig.update(t_k, p)
         crossed: list[float | None] = [None, None]
         last: list[tuple[float, float] | None] = [None, None]
         readings: list[tuple[float, float]] = []  # the trigger sensor's
         offset = None
         t = 0.0
-        while t < world.ring.t_fire + (baseline_m + 3.0 * c.ring.separation) / c.ring.speed:
+        end = world.ring.t_fire + (baseline_m + 3.0 * c.ring.separation) / c.ring.speed
+        while t < end:
             world.advance(t)
             for j, pos in enumerate(sensors):
                 p = world.pressure_at(tuple(pos), c.sensor_facing)

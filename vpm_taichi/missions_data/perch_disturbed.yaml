@@ -20,9 +20,9 @@ disturbance:
   core_radius: 0.021        # m, a = 0.15 R (rings from cannons: a/R ≈ 0.1-0.2)
   ring_model: kelvin_ring   # paper_pair (Γ from the speed) | kelvin_ring (a real ring's Γ, translation imposed)
   cut: fade                 # cut by the wing: fade over d/U | instant (paper) | none
-  center: [3.2, -4.27]      # m, pair centre when fired: it meets the glider at x ≈ 3.2 m, t ≈ 0.62 s
+  center: [3.2, -5.78]      # m, pair centre when fired; it meets the glider near x = 3.2 m, t = 0.62 s
   direction_deg: 90.0       # travel direction (up)
-  inject_time: 0.05         # s after launch (the operator's nominal; SITL adds jitter)
-  sensor_position: [3.2, -3.97]  # the pressure sensor, in the ring's path 0.3 m from the cannon
+  inject_time: -0.15        # s after launch: fired 0.15 s before the glider leaves (SITL adds jitter)
+  sensor_position: [3.2, -5.48]  # the pressure sensor in the ring's path, 0.3 m from the cannon
   sensor_facing_deg: -90.0       # its outward normal (facing the oncoming ring)
-  offset_from_sensor: [0.0, -0.075]  # pair centre at the +15 Pa trigger (vpm fly --characterize)
+  offset_from_sensor: [0.0, -0.061]  # pair centre at the +15 Pa trigger (vpm fly --characterize)
