@@ -123,7 +123,7 @@ def test_the_simulated_world_is_built_from_settings_not_the_mission():
     m = load_mission("perch_disturbed.yaml")
     w = m.world_setup()
     assert w.glider == m.glider.params() and w.vpm == m.model.params()
-    assert w.cannon.ring == m.disturbance.ring() and w.cannon.inject_time == 0.05
+    assert w.cannon.ring == m.disturbance.ring() and w.cannon.inject_time == -0.15
     assert w.cannon.sensor_facing == pytest.approx(-math.pi / 2)
     ideal = parse_mission({"simulation": {"dt": 0.01}, "sitl": {"ideal": True}}).world_setup()
     assert ideal.config.truth_dt == 0.01 and ideal.config.link_latency_s == 0.0

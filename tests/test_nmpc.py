@@ -66,12 +66,15 @@ def test_replans_predict_the_flown_final_error():
         assert abs(r.predicted_error - log.final_error) < 0.05, (r.id, r.predicted_error)
 
 
-def test_ring_trigger_replans_within_one_control_period_and_supersedes():
-    m = _mission("perch_disturbed.yaml")
+@pytest.mark.parametrize("fired", [0.05, -0.15])  # in flight; on the launcher (the mission's)
+def test_ring_trigger_replans_within_one_control_period_and_supersedes(fired):
+    m = _mission("perch_disturbed.yaml", disturbance={"inject_time": fired})
     log = _fly(m, "compensated", seed=3)
     assert log.aborted is None and log.trigger_t is not None
-    first = min(r.t_request for r in log.replans if r.t_request >= log.trigger_t)
-    assert first - log.trigger_t <= 1.0 / m.controller.rate_hz + 1e-9
+    assert (log.trigger_t < 0) == (fired < 0)
+    heard = max(log.trigger_t, 0.0)  # heard on the launcher: it enters the model at launch
+    first = min(r.t_request for r in log.replans if r.t_request >= heard)
+    assert first - heard <= 1.0 / m.controller.rate_hz + 1e-9
     ring = [r for r in log.replans if r.event == "ring"]
     assert len(ring) == 1 and ring[0].t_request == first
     # a reply planned without the ring never takes over once the ring is in the model
