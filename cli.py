@@ -301,7 +301,8 @@ def fly(
         ConditionChoice,
         typer.Option(
             help="Experiment condition (default: the mission's); oracle: SITL only, the true "
-            "ring enters the controller's model when fired."
+            "ring enters the controller's model when fired; all: the paper's three and the "
+            "oracle, paired by seed."
         ),
     ] = ConditionChoice.mission,
     trials: Annotated[int, typer.Option(min=1, max=1000, help="Flights per condition.")] = 1,

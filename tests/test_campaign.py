@@ -53,7 +53,7 @@ def test_two_workers_fly_the_serial_trials_bit_for_bit(tmp_path, ray_session):
     dist = commands.fly(
         m, out=tmp_path / "dist", workers=2, progress=lambda k, n: seen.append((k, n)), **kw
     )
-    assert seen[-1] == (3, 3)
+    assert seen[-1] == (4, 4)  # the paper's three conditions and the oracle
     for c, logs in serial.results.items():
         for a, b in zip(logs, dist.results[c], strict=True):
             assert a.seed == b.seed and a.final_error == b.final_error

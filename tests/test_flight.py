@@ -84,9 +84,13 @@ def test_vpm_fly_runs_the_conditions_and_writes_logs_figures_json(tmp_path):
     )
     assert res.exit_code == 0, res.stderr
     summary = json.loads(js.read_text())
-    assert set(summary["conditions"]) == {"undisturbed", "uncompensated", "compensated"}
+    conditions = {"undisturbed", "uncompensated", "compensated", "oracle"}
+    assert set(summary["conditions"]) == conditions
     assert summary["conditions"]["undisturbed"]["trigger_s"] == [None]
-    assert summary["conditions"]["compensated"]["trigger_s"][0] > 0
+    assert summary["conditions"]["compensated"]["trigger_s"][0] < 0  # heard on the launcher
+    paired = summary["paired_vs_uncompensated"]
+    assert set(paired) == {"compensated", "oracle"} and paired["compensated"]["seeds"] == 1
+    assert "paired vs uncompensated" in res.stdout
     assert len(summary["figures"]) == 3
     entities = {c.entity_path for c in RrdReader(out / "compensated-00.rrd").stream()}
     for e in (

@@ -723,26 +723,73 @@ class FlyReport:
         return 130 if self.failure.interrupted == "SIGINT" else 1
 
     def summary(self) -> str:
-        lines = ["condition       median   mean    std [cm]   late replans"]
+        from .stats import median_ci
+
+        lines = [
+            "condition      median [95% CI]        mean ± std [cm]   paired vs uncompensated"
+            "          late replans"
+        ]
+        paired = self._paired()
         for c, logs in self.results.items():
             e = 100 * np.array([f.final_error for f in logs])
+            med, lo, hi = median_ci(e)
             late = [s for f in logs if (s := f.replan_stats()["late_share"]) is not None]
             shown = f"{100 * np.mean(late):.0f}%" if late else "- (none answered)"
-            lines.append(f"{c:>13}  {np.median(e):6.1f} {e.mean():6.1f} {e.std():6.1f}     {shown}")
+            vs = "-"
+            if c in paired:
+                p = paired[c]
+                vs = (
+                    f"better on {p['wins']}/{p['seeds']}, median Δ {100 * p['median_delta_m']:+.1f}"
+                    f" [{100 * p['delta_ci_m'][0]:+.1f}, {100 * p['delta_ci_m'][1]:+.1f}]"
+                )
+            lines.append(
+                f"{c:>13}  {med:6.1f} [{lo:5.1f}, {hi:5.1f}]   {e.mean():6.1f} ± {e.std():5.1f}"
+                f"     {vs:<32} {shown}"
+            )
         if self.figures is not None:
             lines.append("figures: " + ", ".join(str(p) for p in self.figures))
         first = self.out_dir / f"{next(iter(self.results))}-00.rrd"
         lines.append(f"logs: {self.out_dir}\nopen the first flight with: {rerun_command(first)}")
         return "\n".join(lines)
 
+    def _paired(self) -> dict:
+        """Compensated and oracle against uncompensated, seed by seed (the same seeds fly
+        every condition: the same launch, operator and noise draws)."""
+        from .stats import paired_difference_ci, paired_wins
+
+        base = self.results.get("uncompensated")
+        out = {}
+        for c in ("compensated", "oracle"):
+            if base is None or c not in self.results:
+                continue
+            e = np.array([f.final_error for f in self.results[c]])
+            b = np.array([f.final_error for f in base])
+            if [f.seed for f in self.results[c]] != [f.seed for f in base]:
+                continue
+            wins, n = paired_wins(e, b)
+            med, lo, hi = paired_difference_ci(e, b)
+            out[c] = {
+                "wins": wins,
+                "seeds": n,
+                "median_delta_m": med,
+                "delta_ci_m": [lo, hi],
+                "median_ratio": float(np.median(e) / np.median(b)) if np.median(b) > 0 else None,
+            }
+        return out
+
     def to_json(self) -> dict:
+        from .stats import median_ci
+
         summary = {"mission": self.mission, "fast": self.fast, "trials": self.trials}
         conditions = {}
         for c, logs in self.results.items():
             e = 100 * np.array([f.final_error for f in logs])
+            med, lo, hi = median_ci(e / 100)
             conditions[c] = {
+                "seeds": [f.seed for f in logs],
                 "final_error_m": [f.final_error for f in logs],
-                "median_m": float(np.median(e) / 100),
+                "median_m": med,
+                "median_ci95_m": [lo, hi],
                 "trigger_s": [f.trigger_t for f in logs],
                 "injected_s": [f.injected_t for f in logs],
                 "ring_fired_s": [f.ring_fired_t for f in logs],
@@ -753,6 +800,7 @@ class FlyReport:
                 "loop_rate_hz": [f.loop_stats().get("rate_hz") for f in logs],
             }
         summary["conditions"] = conditions
+        summary["paired_vs_uncompensated"] = self._paired()
         if self.figures is not None:
             summary["figures"] = [str(p) for p in self.figures]
         return summary
@@ -820,7 +868,7 @@ def fly(
     if m.backend == "hardware" and distributed:
         raise CommandError("--workers and --ray-address are for backend: sim")
     conds = (
-        list(flight.CONDITIONS)
+        [*flight.CONDITIONS, flight.ORACLE]  # the paper's three, and the SITL diagnostic
         if condition == "all"
         else [m.condition if condition == "mission" else condition]
     )

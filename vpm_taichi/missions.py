@@ -159,23 +159,24 @@ class SimulationSection(_Strict):
 
 
 class DisturbanceSection(_Strict):
-    """A vortex ring, planarized to a counter-rotating pair (paper §V): speed and separation
-    from the offline characterization; where it is and when it is injected (`vpm simulate`,
-    `vpm plan`; in `vpm fly` the simulated operator fires it at inject_time ± jitter).
-    The pressure sensor sits in its path; on a trigger the controller injects the pair at
+    """A vortex ring, planarized to a counter-rotating pair (paper §V); the defaults are
+    `perch_disturbed.yaml`'s. Speed and separation from the offline characterization; where
+    it is and when it is injected (`vpm simulate`, `vpm plan`; in `vpm fly` the simulated
+    operator fires it at inject_time ± jitter, before launch if negative). The pressure
+    sensor sits in its path; on a trigger the controller injects the pair at
     sensor_position + offset_from_sensor (the characterization)."""
 
     speed: Annotated[float, Field(gt=0, le=50)] = 7.5
     separation: Annotated[float, Field(gt=0, le=5)] = 0.28
-    core_radius: Annotated[float, Field(gt=0, le=1)] = 0.03  # a ring's core: ~10% of d
-    ring_model: Literal["paper_pair", "kelvin_ring"] = "paper_pair"  # see model.ring_pair
+    core_radius: Annotated[float, Field(gt=0, le=1)] = 0.021  # a = 0.15 R
+    ring_model: Literal["paper_pair", "kelvin_ring"] = "kelvin_ring"  # see model.ring_pair
     cut: Literal["fade", "instant"] = "fade"  # cut by the wing: fade over d/U, or the paper's
-    center: tuple[float, float] = (2.5, -2.5)
+    center: tuple[float, float] = (3.2, -5.78)
     direction_deg: float = 90.0
-    inject_time: Annotated[float, Field(ge=-5, le=60)] = 0.05  # s after launch (< 0: before)
-    sensor_position: tuple[float, float] = (2.5, -2.0)
+    inject_time: Annotated[float, Field(ge=-5, le=60)] = -0.15  # s after launch (< 0: before)
+    sensor_position: tuple[float, float] = (3.2, -5.48)
     sensor_facing_deg: float = -90.0  # the sensor's outward normal (here: facing down)
-    offset_from_sensor: tuple[float, float] = (0.0, -0.225)  # `vpm fly --characterize`
+    offset_from_sensor: tuple[float, float] = (0.0, -0.061)  # `vpm fly --characterize`
 
     def ring(self, center: tuple[float, float] | None = None) -> Ring:
         """The ring as the model takes it, centred at `center` (default: where it is fired)."""
