@@ -29,7 +29,9 @@ def test_kernel_matches_numpy_reference_over_100_steps(merge_rule):
     """6 flights of 100 steps with LEV shedding, decay, merging and a disturbance pair agree
     to 1e-10, or, in a flight whose LEV cluster amplifies last-bit differences (summation
     order), to within 10× the reference's own drift when ẋ₀ is nudged by 1e-15 m/s. Δt =
-    0.005 s: at 0.01 s more flights are that sensitive (see the next test)."""
+    0.005 s: at 0.01 s more flights are that sensitive (see the next test). Values are
+    compared relative to each flight's largest; the loads to 3e-9 (their backward
+    difference over a sub-step of Δt/25 amplifies round-off)."""
     sim = Simulator(GliderParams(), VPMParams(max_wake=20, merge_rule=merge_rule), 0.005)
     x0, u = _flight(6, 100, seed=4)
     a, b, c = (sim.initial_state(x) for x in (x0, x0, x0 + [0, 0, 0, 0, 1e-15, 0, 0]))
@@ -43,9 +45,16 @@ def test_kernel_matches_numpy_reference_over_100_steps(merge_rule):
         return np.abs(x - y).reshape(6, -1).max(axis=1)
 
     def tol(name):
-        return np.maximum(1e-10, 10 * per_flight(getattr(want, name), getattr(nudged, name)))
+        # Relative to the flight's largest value; the loads divide a circulation difference by
+        # the sub-step (down to Δt/25 in the encounter), which scales their round-off up.
+        rel = 3e-9 if name in ("force", "moment") else 1e-10
+        scale = np.maximum(1.0, np.abs(getattr(want, name)).reshape(6, -1).max(axis=1))
+        drift = per_flight(getattr(want, name), getattr(nudged, name))
+        return np.maximum(rel * scale, 10 * drift)
 
-    assert (per_flight(want.traj, nudged.traj) < 1e-12).sum() >= 4  # most are not sensitive
+    # Most are not sensitive (the pair's encounter, resolved in sub-steps, amplifies the last
+    # bits to ~3e-11 at most).
+    assert (per_flight(want.traj, nudged.traj) < 1e-10).sum() >= 4
     assert want.shed.any() and not want.shed.all()
     assert b.wake_count.min() == 20  # merging happened in every instance
     assert b.disturbance_active[:, 0].all() and (want.traj[:, -1, 0] > 0.6).all()  # flew by it
@@ -65,7 +74,9 @@ def test_kernel_matches_numpy_reference_over_100_steps(merge_rule):
 def test_at_planner_step_kernel_differs_from_reference_only_by_roundoff_sensitivity():
     """At Δt = 0.01 s, with the paper's pair blowing on the wing, the reference perturbed by
     1e-15 m/s in ẋ₀ drifts from itself in 100 steps; the kernel stays within that envelope
-    (10×). The kernel's Woodbury-corrected solve meets the reference's direct one."""
+    (10×). The kernel's Woodbury-corrected solve meets the reference's direct one. Compared
+    over 60 steps: resolved in sub-steps, the encounter amplifies 1e-15 by ~1e12 in one
+    flight, which reaches millimetres by step 90 (kernel and reference alike)."""
     sim = Simulator(GliderParams(), VPMParams(max_wake=30), 0.01)
     x0, u = _flight(6, 100, seed=4)
     states = [sim.initial_state(x) for x in (x0, x0 + [0, 0, 0, 0, 1e-15, 0, 0], x0)]
@@ -75,9 +86,9 @@ def test_at_planner_step_kernel_differs_from_reference_only_by_roundoff_sensitiv
     nudged = numpy_model.rollout(sim, states[1], u)
     kernel = sim.rollout(states[2], u)
     assert np.abs(base.force).max() > 5.0  # the pair's gust: the flight alone stays under 3 N
-    envelope = np.abs(base.traj - nudged.traj).max()
+    envelope = np.abs(base.traj - nudged.traj)[:, :61].max()
     assert 1e-13 < envelope < 1e-4  # sensitive, yet far from diverged
-    assert np.abs(kernel.traj - base.traj).max() < 10 * envelope
+    assert np.abs(kernel.traj - base.traj)[:, :61].max() < 10 * envelope
 
 
 def test_kernel_matches_reference_for_prescribed_motion_and_flat_plate():

@@ -57,7 +57,11 @@ class VPMParams:
     shed_fraction: float = 0.25  # convective: fraction of the flow's travel past the edge
     lev_min_angle: float = math.radians(30.0)  # convective: LEV shed at least this far off
     # the chord line [rad]
-    encounter_step_chords: float = 0.15  # wing–ring closing per encounter sub-step / c
+    encounter_step_chords: float = 0.04  # wing–ring closing per encounter sub-step / c
+    encounter_reach_chords: float = 1.0  # a ring vortex this near the chord starts them / c
+    encounter_wake_chords: float = 2.0  # after a cut: sub-steps until the wing has flown
+    # this far past the faded ring / c (the wake the encounter shed passes the plate)
+    encounter_reserve: int = 256  # wake slots over N_w,max while in encounter sub-steps
     min_det_ratio: float = 0.2  # convective: fall back to the fixed offsets below this
     shed_floor_chords: float = 0.005  # convective: least distance from the edge / c
     shed_cap_chords: float = 0.25  # convective: largest distance / c (far shed vortices
@@ -76,8 +80,9 @@ class VPMParams:
 
     @property
     def wake_capacity(self) -> int:
-        """Wake slots: N_w,max plus the LEV and TEV shed in one step before merging."""
-        return self.max_wake + 2
+        """Wake slots: N_w,max, the encounter reserve, and the LEV and TEV shed in one step
+        before merging."""
+        return self.max_wake + self.encounter_reserve + 2
 
 
 @dataclass(frozen=True)

@@ -203,8 +203,18 @@ def encounter_substeps(sim: Simulator, state: BatchState) -> np.ndarray:
     r_ref = xg[:, [X, Z]] - gp.wing_arm * fwd
     v_ref = xg[:, [XDOT, ZDOT]] + gp.wing_arm * w[:, None] * np.stack([fwd[:, 1], -fwd[:, 0]], -1)
     r_mid = r_ref - (0.5 * gp.chord - lay.reference) * fwd
+    e_t = -fwd
+    v_w = np.linalg.norm(v_ref, axis=-1)
+    step = sim.vpm.encounter_step_chords * gp.chord
     n_sub = np.ones(state.batch, int)
     for q in range(state.disturbance_active.shape[1]):
+        # After a cut: until the pair has faded and the wing has flown encounter_wake further.
+        age = pairs[:, q, PAIR_AGE]
+        after = np.maximum(pairs[:, q, PAIR_FADE], 0.0) + (
+            sim.vpm.encounter_wake_chords * gp.chord / np.maximum(v_w, 1e-6)
+        )
+        n = np.minimum(np.ceil(v_w * dt / step), MAX_ENCOUNTER)
+        n_sub = np.where((age >= 0) & (age < after), np.maximum(n_sub, n), n_sub)
         a, c = vort[:, :2, 2 * q], vort[:, :2, 2 * q + 1]
         sep = np.maximum(np.linalg.norm(a - c, axis=-1), 1e-6)
         speed = np.linalg.norm(v_ref, axis=-1) + np.linalg.norm(
@@ -213,19 +223,24 @@ def encounter_substeps(sim: Simulator, state: BatchState) -> np.ndarray:
         induced = np.abs(vort[:, 2, 2 * q]) / (2 * np.pi * sep)
         speed = speed + np.where(pairs[:, q, PAIR_IMPOSED] == 0, induced, 0.0)
         travel = speed * dt
-        n = np.minimum(np.ceil(travel / (sim.vpm.encounter_step_chords * gp.chord)), MAX_ENCOUNTER)
+        n = np.minimum(np.ceil(travel / step), MAX_ENCOUNTER)
         for k, r in enumerate((a, c)):
-            reach = 0.5 * gp.chord + travel + np.sqrt(np.sqrt(vort[:, 3, 2 * q + k]))
-            near = (state.disturbance_active[:, q] != 0) & (
-                np.linalg.norm(r - r_mid, axis=-1) < reach
+            # Distance to the nearest point of the chord.
+            along = np.clip(((r - r_mid) * e_t).sum(-1), -0.5 * gp.chord, 0.5 * gp.chord)
+            dist = np.linalg.norm(r - r_mid - along[:, None] * e_t, axis=-1)
+            reach = (
+                sim.vpm.encounter_reach_chords * gp.chord
+                + travel
+                + np.sqrt(np.sqrt(vort[:, 3, 2 * q + k]))
             )
+            near = (state.disturbance_active[:, q] != 0) & (dist < reach)
             n_sub = np.where(near, np.maximum(n_sub, n), n_sub)
     return n_sub.astype(int)
 
 
-def _step(sim: Simulator, state: BatchState, h: float, decay, lesp: float) -> dict:
+def _step(sim: Simulator, state: BatchState, h: float, decay, lesp: float, wake_limit: int) -> dict:
     """One model step of length h of every instance in `state` (in place, without the glider
-    step): the loads and the circulation outputs."""
+    step): the loads and the circulation outputs. Merges the wake down to `wake_limit`."""
     gp, vpm, lay = sim.glider_params, sim.vpm, sim.layout
     n = state.batch
     nb, n_pairs = vpm.bound_vortices, state.disturbance_active.shape[1]
@@ -350,7 +365,9 @@ def _step(sim: Simulator, state: BatchState, h: float, decay, lesp: float) -> di
             same = h_old == h_new
             lam = np.where(same, 1.0, np.clip(h_old / np.where(same, 1.0, h_old - h_new), 0, 1))
             age = np.where(age >= 0, age + h, np.where(crossed, (1.0 - lam) * h, age))
-            pairs[live_q, q, PAIR_AGE] = age[live_q]
+            # A removed pair ages on (for the sub-steps after the encounter).
+            old = pairs[:, q, PAIR_AGE]
+            pairs[:, q, PAIR_AGE] = np.where(live_q, age, np.where(old >= 0, old + h, old))
             cut = live_q & (age >= 0)
             fade = pairs[:, q, PAIR_FADE]
             left = np.where(fade > 0, np.maximum(0.0, 1.0 - age / np.where(fade > 0, fade, 1)), 0)
@@ -382,8 +399,8 @@ def _step(sim: Simulator, state: BatchState, h: float, decay, lesp: float) -> di
                     pos = np.where(on[..., None], pos + hs[..., None] * (v_rest + v2), pos)
                 new_pts = np.where(sub[..., None], pos, new_pts)
         vort[:, :2] = np.moveaxis(new_pts, 2, 1)
-        # Merge the two oldest wake vortices while over N_w,max.
-        while (over := nw > vpm.max_wake).any():
+        # Merge the two oldest wake vortices while over N_w,max (plus the encounter reserve).
+        while (over := nw > wake_limit).any():
             m = rows[over]
             g0, g1 = vort[m, 2, w0], vort[m, 2, w0 + 1]
             wsum = np.abs(g0) + np.abs(g1)
@@ -449,7 +466,8 @@ def rollout(
                 if kinematics is not None:
                     for i, rate in ((X, XDOT), (Z, ZDOT), (THETA, THETADOT)):
                         sub.glider[:, i] = g_start[:, i] + j * h * g_start[:, rate]
-                o = _step(sim, sub, h, decay, lesp)
+                limit = vpm.max_wake + (vpm.encounter_reserve if k > 1 else 0)
+                o = _step(sim, sub, h, decay, lesp, limit)
                 acc["force"] = acc["force"] + o["force"]
                 acc["moment"] = acc["moment"] + o["moment"]
                 if j == 0:

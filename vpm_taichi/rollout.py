@@ -272,11 +272,14 @@ class Simulator:
             decay_factor=math.exp(-vpm.decay_rate * dt),
             decay_rate=vpm.decay_rate,
             encounter_step=vpm.encounter_step_chords * glider.chord,
+            encounter_reach=vpm.encounter_reach_chords * glider.chord,
+            encounter_wake=vpm.encounter_wake_chords * glider.chord,
             alpha_crit=vpm.alpha_crit,
             lesp_crit=lesp_critical(self.layout, vpm.alpha_crit),
             cut_offset=vpm.cut_offset_chords * glider.chord,
             n_bound=vpm.bound_vortices,
             max_wake=vpm.max_wake,
+            encounter_reserve=vpm.encounter_reserve,
         )
 
     def with_settings(self, **vpm_overrides: object) -> Simulator:

@@ -73,8 +73,8 @@ INV_2PI = 1.0 / (2.0 * math.pi)
 SUBSTEP_FRACTION = 0.2
 MAX_SUBSTEPS = 64
 #: At most this many sub-steps of the whole step during a ring's encounter with the wing.
-MAX_ENCOUNTER = 16
-#: Columns of the per-pair state `pairs` (B, D, 5).
+MAX_ENCOUNTER = 32
+#: Columns of the per-pair state `pairs` (B, D, 6); the age runs on after a pair is removed.
 PAIR_DRIFT_X, PAIR_DRIFT_Z, PAIR_GAMMA, PAIR_AGE, PAIR_FADE, PAIR_IMPOSED = range(6)
 N_PAIR = 6
 #: Channels of the per-step output array.
@@ -214,14 +214,27 @@ def solve_surface(
 
 @ti.func
 def encounter_substeps(b, g, vort: ti.template(), dact: ti.template(), pairs: ti.template(), p):
-    """Sub-steps for the coming step: 1, or, while a live disturbance vortex is within one
-    step's relative travel of the wing (plus half a chord and its core), enough that the
-    wing and the ring close by at most `encounter_step` per sub-step (≤ MAX_ENCOUNTER)."""
+    """Sub-steps for the coming step: 1, or, while a live disturbance vortex is within
+    `encounter_reach` (plus its core and one step's relative travel) of the chord, enough
+    that the wing and the ring close by at most `encounter_step` per sub-step; and after a
+    pair was cut, until it has faded and the wing has flown `encounter_wake` further, enough
+    that the wing moves at most `encounter_step` past the wake the encounter shed (that wake,
+    LEVs over the suction side, passes the plate after the ring is gone). ≤ MAX_ENCOUNTER.
+
+    The window is measured from the nearest point of the chord, in metres: measured from
+    mid-chord with half a chord of reach, as it first was, a ring vortex passing 6 cm off an
+    edge was sub-stepped only through the travel slack, i.e. at 10 ms and not at 2.5 ms."""
     r_ref, v_ref, _ = _wing_kinematics(g, p.wing_arm)
     e_t = -ti.Vector([ti.cos(g[THETA]), ti.sin(g[THETA])])
     r_mid = r_ref + (0.5 * p.chord - p.ref_s) * e_t
+    v_w = v_ref.norm()
     n_sub = 1
     for q in range(dact.shape[1]):
+        age = pairs[b, q, PAIR_AGE]
+        after = ti.max(pairs[b, q, PAIR_FADE], 0.0) + p.encounter_wake / ti.max(v_w, 1e-6)
+        if age >= 0.0 and age < after:
+            n = ti.cast(ti.ceil(v_w * p.dt / p.encounter_step), ti.i32)
+            n_sub = ti.max(n_sub, ti.min(n, MAX_ENCOUNTER))
         if dact[b, q] != 0:
             a = ti.Vector([vort[b, 0, 2 * q], vort[b, 1, 2 * q]])
             c = ti.Vector([vort[b, 0, 2 * q + 1], vort[b, 1, 2 * q + 1]])
@@ -233,8 +246,9 @@ def encounter_substeps(b, g, vort: ti.template(), dact: ti.template(), pairs: ti
             travel = speed * p.dt
             for k in ti.static(range(2)):
                 r = a if k == 0 else c
-                reach = 0.5 * p.chord + travel + ti.sqrt(ti.sqrt(vort[b, 3, 2 * q + k]))
-                if (r - r_mid).norm() < reach:
+                along = clamp((r - r_mid).dot(e_t), -0.5 * p.chord, 0.5 * p.chord)
+                reach = p.encounter_reach + travel + ti.sqrt(ti.sqrt(vort[b, 3, 2 * q + k]))
+                if (r - r_mid - along * e_t).norm() < reach:
                     n = ti.cast(ti.ceil(travel / p.encounter_step), ti.i32)
                     n_sub = ti.max(n_sub, ti.min(n, MAX_ENCOUNTER))
     return n_sub
@@ -322,11 +336,14 @@ def _build(fp):
         decay_factor=fp,  # e^{-γ Δt}
         decay_rate=fp,  # γ, for sub-steps
         encounter_step=fp,  # closing distance of wing and ring per encounter sub-step [m]
+        encounter_reach=fp,  # a ring vortex this near the chord starts the sub-steps [m]
+        encounter_wake=fp,  # ... which go on until the wing has flown this far past a cut [m]
         alpha_crit=fp,
         lesp_crit=fp,  # LESP_crit: Γ_b1,crit / (|v_w| l_b)
         cut_offset=fp,  # chord line offset against n for the disturbance cut (0.02 c)
         n_bound=ti.i32,
         max_wake=ti.i32,
+        encounter_reserve=ti.i32,  # wake slots over N_w,max while in encounter sub-steps
     )
 
     @ti.kernel
@@ -391,6 +408,11 @@ def _build(fp):
                     if ti.static(vpm_wing):
                         n_sub = encounter_substeps(b, g, vort, dact, pairs, p)
                     h = p.dt / n_sub
+                    # Sub-steps shed n_sub times as many vortices: merging them into the oldest
+                    # at N_w,max would spend the wake's time span on the encounter itself.
+                    wake_limit = p.max_wake
+                    if n_sub > 1:
+                        wake_limit += p.encounter_reserve
                     decay = p.decay_factor
                     if n_sub > 1:
                         decay = ti.exp(-p.decay_rate * h)
@@ -614,6 +636,9 @@ def _build(fp):
                                             dact[b, q] = 0
                                     if dact[b, q] != 0:
                                         live_pairs += 1
+                                elif pairs[b, q, PAIR_AGE] >= 0.0:
+                                    # Removed: aged on, for the sub-steps after the encounter.
+                                    pairs[b, q, PAIR_AGE] += h
                             # Wake first (it reads the disturbance vortices' start positions).
                             for i in range(wake0, n_free):
                                 x = vort[b, 0, i]
@@ -652,7 +677,7 @@ def _build(fp):
                                 vort[b, 1, i] = vort[b, 1, i] + s_vel[b, 1, i] * h
                             # Merge the two oldest wake vortices while over N_w,max (the oldest
                             # slot accumulates); the vacated last slot gets Γ = 0.
-                            while nw > p.max_wake:
+                            while nw > wake_limit:
                                 j0 = wake0
                                 g0 = vort[b, 2, j0]
                                 g1 = vort[b, 2, j0 + 1]

@@ -215,22 +215,39 @@ def open_loop_perch(dt: float, ring: Ring | None = None, mission: Mission | None
     return state.glider[0].copy()
 
 
-def ring_impulse(dt: float, ring: Ring, glider: GliderParams, vpm: VPMParams) -> np.ndarray:
+#: Aim offsets [m] (along x) of the ring-impulse rows: a single encounter is chaotic (0.2 mm
+#: of aim moved the 10 ms impulse by 18%), so the rows take the mean over 9 aims within ±2 cm.
+RING_AIMS = tuple(np.linspace(-0.02, 0.02, 9))
+
+
+def ring_impulse(
+    dt: float,
+    ring: Ring,
+    glider: GliderParams,
+    vpm: VPMParams,
+    aims: tuple[float, ...] | None = None,
+) -> np.ndarray:
     """The ring's impulse on a prescribed plate, ∫(F_ring − F_no ring) dt [N s]: the plate
-    translates at 7 m/s at 10° pitch and the ring, fired at t = 0.05 s, meets it at mid-chord."""
+    translates at 7 m/s at 10° pitch and the ring, fired at t = 0.05 s, meets it at mid-chord.
+    (2,), or with `aims` one row per aim, the ring moved by that much along x: (len(aims), 2)."""
     sim = Simulator(glider, replace(vpm, max_wake=_wake_for(dt)), dt)
     steps = int(round(0.6 / dt))
     kin = impulsive_start(U, math.radians(10.0), steps, dt)
     k0 = int(round(0.05 / dt))
+    offsets = np.zeros(1) if aims is None else np.asarray(aims, float)
     forces = []
     for r in (None, ring):
-        state = sim.initial_state(kin[0])
+        state = sim.initial_state(np.repeat(kin[:1], len(offsets), axis=0))
         first = sim.rollout(state, kinematics=kin[:k0])
         if r is not None:
+            free = state.disturbance_active[0] == 0
             sim.inject(state, r)
+            q = int(np.argmax(free))
+            state.vortices[:, 0, 2 * q : 2 * q + 2] += offsets[:, None]
         second = sim.rollout(state, kinematics=kin[k0:])
-        forces.append(np.concatenate([first.force[0], second.force[0]]))
-    return (forces[1] - forces[0]).sum(axis=0) * dt
+        forces.append(np.concatenate([first.force, second.force], axis=1))
+    imp = (forces[1] - forces[0]).sum(axis=1) * dt
+    return imp[0] if aims is None else imp
 
 
 def convergence_in_dt(rep: TheoryReport, mission: Mission | None = None) -> None:
@@ -242,6 +259,13 @@ def convergence_in_dt(rep: TheoryReport, mission: Mission | None = None) -> None
         "Kelvin ring (a = 0.15 R)": replace(d.ring(), core_radius=0.021, model="kelvin_ring"),
     }
     targets = {None: (0.05, 0.1), "Kelvin ring (a = 0.15 R)": (0.10, 0.2)}
+    # Checked where the model meets the target (README); the rest reported against it.
+    gates = {
+        (None, "position"): False,
+        (None, "pitch"): True,
+        ("Kelvin ring (a = 0.15 R)", "position"): True,
+        ("Kelvin ring (a = 0.15 R)", "pitch"): True,
+    }
     for name, ring in [(None, None), *rings.items()]:
         coarse, fine = (
             open_loop_perch(dt, ring, m) for dt in (CONVERGENCE_DT[0], CONVERGENCE_DT[-1])
@@ -257,7 +281,7 @@ def convergence_in_dt(rep: TheoryReport, mission: Mission | None = None) -> None
             dpos,
             pos_tol,
             f"x, z = ({coarse[X]:.3f}, {coarse[Z]:.3f}) vs ({fine[X]:.3f}, {fine[Z]:.3f}) m",
-            False,
+            gates.get((name, "position"), False),
         )
         rep.add(
             case,
@@ -267,26 +291,28 @@ def convergence_in_dt(rep: TheoryReport, mission: Mission | None = None) -> None
             float(coarse[THETA] - fine[THETA]),
             th_tol,
             "",
-            False,
+            gates.get((name, "pitch"), False),
         )
     g, vpm = m.glider.params(), m.model.params()
     t_hit = 0.05 + 2.5 / d.speed  # the ring's centre reaches z = 0 ...
     x_mid = U * t_hit - (0.5 - vpm.ref_chord_fraction) * g.chord  # ... at the plate's mid-chord
     for name, ring in rings.items():
         r = ring.at((x_mid, -2.5))
-        imp = {dt: ring_impulse(dt, r, g, vpm) for dt in CONVERGENCE_DT}
+        shots = {dt: ring_impulse(dt, r, g, vpm, RING_AIMS) for dt in CONVERGENCE_DT}
+        imp = {dt: j.mean(axis=0) for dt, j in shots.items()}
         ref = imp[CONVERGENCE_DT[-1]]
         for dt in CONVERGENCE_DT[:-1]:
             rel = float(np.linalg.norm(imp[dt] - ref) / np.linalg.norm(ref))
+            spread = shots[dt][:, 1].std()
             rep.add(
                 f"Δt convergence, ring impulse on a prescribed plate, {name}",
-                f"|J({dt * 1000:g} ms) − J(2.5 ms)| / |J(2.5 ms)|",
+                f"mean over 9 aims ±2 cm: |J({dt * 1000:g} ms) − J(2.5 ms)| / |J(2.5 ms)|",
                 float(np.linalg.norm(imp[dt])),
                 float(np.linalg.norm(ref)),
                 rel,
                 0.2,
-                f"J = ({imp[dt][0]:+.3f}, {imp[dt][1]:+.3f}) vs ({ref[0]:+.3f}, {ref[1]:+.3f}) N s",
-                False,
+                f"J = ({imp[dt][0]:+.3f}, {imp[dt][1]:+.3f}) vs ({ref[0]:+.3f}, {ref[1]:+.3f}) N s;"
+                f" single aims J_z ± {spread:.2f}",
             )
 
 
