@@ -59,7 +59,7 @@ class VPMParams:
     # the chord line [rad]
     encounter_step_chords: float = 0.04  # wing–ring closing per encounter sub-step / c
     encounter_reach_chords: float = 1.0  # a ring vortex this near the chord starts them / c
-    encounter_wake_chords: float = 2.0  # after a cut: sub-steps until the wing has flown
+    encounter_wake_chords: float = 4.0  # after a cut: sub-steps until the wing has flown
     # this far past the faded ring / c (the wake the encounter shed passes the plate)
     encounter_reserve: int = 256  # wake slots over N_w,max while in encounter sub-steps
     min_det_ratio: float = 0.2  # convective: fall back to the fixed offsets below this

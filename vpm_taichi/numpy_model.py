@@ -217,9 +217,8 @@ def encounter_substeps(sim: Simulator, state: BatchState) -> np.ndarray:
         n_sub = np.where((age >= 0) & (age < after), np.maximum(n_sub, n), n_sub)
         a, c = vort[:, :2, 2 * q], vort[:, :2, 2 * q + 1]
         sep = np.maximum(np.linalg.norm(a - c, axis=-1), 1e-6)
-        speed = np.linalg.norm(v_ref, axis=-1) + np.linalg.norm(
-            pairs[:, q, PAIR_DRIFT_X : PAIR_DRIFT_X + 2], axis=-1
-        )
+        speed = np.linalg.norm(pairs[:, q, PAIR_DRIFT_X : PAIR_DRIFT_X + 2] - v_ref, axis=-1)
+        speed = speed + 0.5 * gp.chord * np.abs(w)
         induced = np.abs(vort[:, 2, 2 * q]) / (2 * np.pi * sep)
         speed = speed + np.where(pairs[:, q, PAIR_IMPOSED] == 0, induced, 0.0)
         travel = speed * dt

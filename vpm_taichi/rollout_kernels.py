@@ -240,7 +240,9 @@ def encounter_substeps(b, g, vort: ti.template(), dact: ti.template(), pairs: ti
             c = ti.Vector([vort[b, 0, 2 * q + 1], vort[b, 1, 2 * q + 1]])
             sep = ti.max((a - c).norm(), 1e-6)
             drift = ti.Vector([pairs[b, q, PAIR_DRIFT_X], pairs[b, q, PAIR_DRIFT_Z]])
-            speed = v_ref.norm() + drift.norm()
+            # Closing speed of wing and ring: their relative velocity (the pair's drift; its
+            # self-induced speed on top where it is not imposed) and the edges' rotation.
+            speed = (drift - v_ref).norm() + 0.5 * p.chord * ti.abs(g[THETADOT])
             if pairs[b, q, PAIR_IMPOSED] == 0.0:
                 speed += ti.abs(vort[b, 2, 2 * q]) / (2.0 * math.pi * sep)
             travel = speed * p.dt

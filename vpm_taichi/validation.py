@@ -198,25 +198,43 @@ def _wake_for(dt: float) -> int:
     return int(round(60 * 0.01 / dt))
 
 
-def open_loop_perch(dt: float, ring: Ring | None = None, mission: Mission | None = None):
+def open_loop_perch(
+    dt: float,
+    ring: Ring | None = None,
+    mission: Mission | None = None,
+    aims: tuple[float, ...] | None = None,
+):
     """The open-loop perch (the mission's elevator schedule, 0.77 s) at Δt with N_w,max
-    scaled; the ring fired at the disturbance's inject time. Returns the final glider state."""
+    scaled; the ring fired at the disturbance's inject time. Returns the final glider state,
+    or with `aims` (and a ring) the mean final state over the ring moved by each along x."""
     m = mission or load_mission("perch.yaml")
     g = m.glider.params()
     sim = Simulator(g, replace(m.model.params(), max_wake=_wake_for(dt)), dt)
     steps = int(round(0.77 / dt))
     u = elevator_rates(m.simulation.elevator_rate_schedule, steps, dt)
-    state = sim.initial_state(np.asarray(m.simulation.initial_state, float))
+    offsets = np.zeros(1) if aims is None or ring is None else np.asarray(aims, float)
+    x0 = np.asarray(m.simulation.initial_state, float)
+    state = sim.initial_state(np.repeat(x0[None], len(offsets), axis=0))
     k0 = int(round(0.05 / dt))
     sim.rollout(state, u[:k0])
     if ring is not None:
-        sim.inject(state, ring)
+        _inject_at(sim, state, ring, offsets)
     sim.rollout(state, u[k0:])
-    return state.glider[0].copy()
+    return state.glider.mean(axis=0)
 
 
-#: Aim offsets [m] (along x) of the ring-impulse rows: a single encounter is chaotic (0.2 mm
-#: of aim moved the 10 ms impulse by 18%), so the rows take the mean over 9 aims within ±2 cm.
+def _inject_at(sim: Simulator, state, ring: Ring, offsets: np.ndarray) -> None:
+    """Inject `ring` into every instance, instance i's moved by offsets[i] along x."""
+    free = state.disturbance_active[0] == 0
+    sim.inject(state, ring)
+    q = int(np.argmax(free))
+    state.vortices[:, 0, 2 * q : 2 * q + 2] += offsets[:, None]
+
+
+#: Aim offsets [m] (along x) of the rows with a ring: a single encounter is ill-conditioned
+#: (0.2 mm of aim moved the 10 ms impulse by 18% before the encounter was converged; ±1 cm of
+#: aim moves the open-loop perch's final pitch by up to 0.14 rad, ±5% of ring speed by
+#: 0.18 rad), so the rows take the mean over 9 aims within ±2 cm.
 RING_AIMS = tuple(np.linspace(-0.02, 0.02, 9))
 
 
@@ -240,10 +258,7 @@ def ring_impulse(
         state = sim.initial_state(np.repeat(kin[:1], len(offsets), axis=0))
         first = sim.rollout(state, kinematics=kin[:k0])
         if r is not None:
-            free = state.disturbance_active[0] == 0
-            sim.inject(state, r)
-            q = int(np.argmax(free))
-            state.vortices[:, 0, 2 * q : 2 * q + 2] += offsets[:, None]
+            _inject_at(sim, state, r, offsets)
         second = sim.rollout(state, kinematics=kin[k0:])
         forces.append(np.concatenate([first.force, second.force], axis=1))
     imp = (forces[1] - forces[0]).sum(axis=1) * dt
@@ -268,10 +283,13 @@ def convergence_in_dt(rep: TheoryReport, mission: Mission | None = None) -> None
     }
     for name, ring in [(None, None), *rings.items()]:
         coarse, fine = (
-            open_loop_perch(dt, ring, m) for dt in (CONVERGENCE_DT[0], CONVERGENCE_DT[-1])
+            open_loop_perch(dt, ring, m, RING_AIMS)
+            for dt in (CONVERGENCE_DT[0], CONVERGENCE_DT[-1])
         )
         pos_tol, th_tol = targets.get(name, (0.10, 0.2))
-        case = "Δt convergence, open-loop perch" + ("" if name is None else f" + {name}")
+        case = "Δt convergence, open-loop perch" + (
+            "" if name is None else f" + {name}, mean over 9 aims ±2 cm"
+        )
         dpos = float(np.hypot(*(coarse[:2] - fine[:2])))
         rep.add(
             case,
