@@ -340,28 +340,30 @@ def test_lev_sheds_once_the_le_suction_passes_that_of_the_steady_plate_at_alpha_
         assert shed[s > first + 2].mean() > 0.9
 
 
-def test_ring_encounter_is_resolved_in_sub_steps_at_the_planners_step():
-    """The paper's pair meeting a prescribed plate near mid-chord (5 aim points over ±2 cm: a
-    single encounter is chaotic, 0.2 mm of aim moves the impulse by 18%). Taken whole, the
-    10 ms step gets the ring's mean impulse on the plate with the wrong sign (measured
-    −0.21 N s against +1.17 at 5 ms); in encounter sub-steps it is within 30% of 5 ms
-    (measured 1.04)."""
+@pytest.mark.parametrize("model, core", [("paper_pair", 0.03), ("kelvin_ring", 0.021)])
+def test_ring_impulse_on_a_prescribed_plate_converges_in_dt(model, core):
+    """A ring meeting a prescribed plate near mid-chord, z impulse as the mean over 9 aims
+    within ±2 cm (a single encounter is ill-conditioned). At 10 and 5 ms it is within 20% of
+    2.5 ms (measured at 10 / 5 / 2.5 ms: pair 1.41 / 1.44 / 1.36 N s, Kelvin ring 0.42 /
+    0.42 / 0.42).
+    Before the encounter was converged (the window from mid-chord, 0.15 c a sub-step, none
+    after the cut, merging into the oldest at N_w,max) the pair gave 1.04 / 1.17 / 1.45 and
+    the Kelvin ring 0.16 / 0.22 / 0.26, growing as Δt shrank. Taken whole, the 10 ms step
+    gets the pair's impulse with the wrong sign (the model-step issue's −0.21 N s)."""
     from dataclasses import replace
 
-    from vpm_taichi.validation import ring_impulse
+    from vpm_taichi.validation import RING_AIMS, ring_impulse
 
     vpm = VPMParams()
+    ring = Ring((2.646, -2.5), math.pi / 2, 0.28, 7.5, core, model=model)
 
     def mean_impulse(dt, vpm):
-        rings = [
-            Ring((2.646 + o, -2.5), math.pi / 2, 0.28, 7.5, 0.03)
-            for o in (-0.02, -0.01, 0, 0.01, 0.02)
-        ]
-        return np.mean([ring_impulse(dt, r, GLIDER, vpm)[1] for r in rings])
+        return ring_impulse(dt, ring, GLIDER, vpm, RING_AIMS)[:, 1].mean()
 
-    fine = mean_impulse(0.005, vpm)
-    coarse = mean_impulse(0.01, vpm)
-    whole = mean_impulse(0.01, replace(vpm, encounter_step_chords=100.0))
-    assert fine > 0.5  # a real upward kick
-    assert abs(coarse - fine) < 0.3 * fine
-    assert whole < 0.5 * fine
+    ref = mean_impulse(0.0025, vpm)
+    assert ref > 0.3  # a real upward kick
+    for dt in (0.01, 0.005):
+        assert abs(mean_impulse(dt, vpm) - ref) < 0.2 * ref
+    if model == "paper_pair":
+        whole = mean_impulse(0.01, replace(vpm, encounter_step_chords=100.0))
+        assert whole < 0.5 * ref

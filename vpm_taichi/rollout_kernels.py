@@ -29,6 +29,14 @@ fixed offsets) is corrected by the Woodbury identity for a rank-2 column update,
 Γ = x₀ − Z S⁻¹ x₀[LEV, TEV], x₀ = 𝒦₀⁻¹b, Z = 𝒦₀⁻¹ΔC, S = I + Z[LEV, TEV] (2×2), about
 3 (N_b + 2)² multiply-adds a step. Otherwise the paper's fixed offsets ±δ along e_t.
 
+A ring meeting the wing takes the whole step in sub-steps (`encounter_substeps`): while a
+ring vortex is within `encounter_reach` of the chord (plus its core and a step's closing), and
+after a cut until the ring has faded and the wing has flown `encounter_wake` further, as many
+as keep the closing (or the wing's travel past its near wake) under `encounter_step`. Each
+sub-step sheds, so the wake may then hold `encounter_reserve` vortices over N_w,max. Every part
+depends on physical distance and time, not on Δt: README "the ring's impulse" has the
+measurements that made each necessary.
+
 Near a disturbance vortex the flow turns on the scale of its core, far shorter than one step's
 travel at the planner's Δt: a wake vortex whose step would exceed `SUBSTEP_FRACTION` of its
 distance to the nearest disturbance vortex (core included) is advanced in up to

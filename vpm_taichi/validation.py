@@ -7,9 +7,11 @@ LEV (small angles). Its errors are first order: they halve when N_b, Δt, the of
 core are refined together, which the convergence rows check. The operating point rows repeat
 Wagner and Theodorsen at the planner's U·Δt/c = 0.47 (7 m/s, 10 ms) and at 0.2 with the
 default model; the Δt-convergence rows compare the glider's own flights (the open-loop perch,
-with and without a ring) and a ring's impulse on a prescribed plate at 10, 5 and 2.5 ms.
-Rows marked `gate=False` are measured against the issue's target but do not fail the command
-(targets this model does not meet yet: README).
+with and without a ring) and a ring's impulse on a prescribed plate at 10, 5 and 2.5 ms; with
+a ring, as the mean over 9 aims within ±2 cm (`RING_AIMS`: one encounter is ill-conditioned
+in the aim, the mean is a smooth functional of it). Rows marked `gate=False` are measured
+against the issue's target but do not fail the command (targets this model does not meet yet,
+or the paper's pair in free flight, which the issue only asks to report: README).
 """
 
 from __future__ import annotations
