@@ -10,13 +10,13 @@ replay (`elevator_force`).
 
 from __future__ import annotations
 
-from dataclasses import fields
+from dataclasses import fields, replace
 
 import numpy as np
 
 from .glider import NX, PHI, THETA, THETADOT, XDOT, ZDOT, GliderParams, X, Z
 from .model import lesp_critical
-from .rollout import BatchState, RolloutResult, Simulator
+from .rollout import BatchState, RolloutResult, Simulator, free_slots
 from .rollout_kernels import (
     MAX_ENCOUNTER,
     MAX_SUBSTEPS,
@@ -447,6 +447,7 @@ def rollout(
         }.items()
     }
     names = [f.name for f in fields(BatchState)]
+    base_slots = free_slots(replace(vpm, encounter_reserve=0))
     for t in range(steps):
         if kinematics is not None:
             state.glider[:] = np.broadcast_to(kinematics, (n, steps, NX))[:, t]
@@ -456,7 +457,19 @@ def rollout(
             n_sub = encounter_substeps(sim, state)
         for k in np.unique(n_sub):
             idx = np.where(n_sub == k)[0]
-            sub = BatchState(**{name: getattr(state, name)[idx].copy() for name in names})
+            # The encounter reserve's slots only while this step can fill them (the rest hold
+            # Γ = 0 and add nothing): kept always, they would multiply every step's pair work.
+            # Otherwise the layout without the reserve, so the `vpm bench` baseline is as before.
+            used = 2 * state.disturbance_active.shape[1] + int(state.wake_count[idx].max())
+            slots = min(state.vortices.shape[2], max(base_slots, used + 2 * int(k)))
+            sub = BatchState(
+                **{
+                    name: state.vortices[idx, :, :slots]
+                    if name == "vortices"
+                    else getattr(state, name)[idx].copy()
+                    for name in names
+                }
+            )
             h = dt / k
             decay = ft.type(np.exp(-vpm.decay_rate * h))
             g_start = sub.glider.copy()
@@ -479,7 +492,10 @@ def rollout(
             if kinematics is not None:
                 sub.glider[:] = g_start
             for name in names:
-                getattr(state, name)[idx] = getattr(sub, name)
+                if name == "vortices":
+                    state.vortices[idx, :, :slots] = sub.vortices
+                else:
+                    getattr(state, name)[idx] = getattr(sub, name)
             res["force"][idx, t] = acc["force"] / k
             res["moment"][idx, t] = acc["moment"] / k
             res["shed"][idx, t] = shed
