@@ -23,7 +23,7 @@ import numpy as np
 
 from . import theory
 from .glider import THETA, THETADOT, XDOT, ZDOT, GliderParams, X, Z
-from .missions import DisturbanceSection, Mission, load_mission
+from .missions import Mission, load_mission
 from .model import Ring, VPMParams
 from .rollout import Simulator
 from .scenarios import elevator_rates, impulsive_start
@@ -196,6 +196,13 @@ def operating_point(rep: TheoryReport, g: GliderParams, cfls=(0.2, 0.47)) -> Non
 CONVERGENCE_DT = (0.01, 0.005, 0.0025)
 
 
+#: The ring of the Δt-convergence rows, fired at t = 0.05 s: the paper's characterization
+#: (7.5 m/s, d = 0.28 m) from 2.5 m below the path, where the open-loop perch meets it in its
+#: pull-up. Fixed here, not taken from a mission's disturbance section, so the rows keep
+#: testing an encounter when the missions' rings move.
+CONVERGENCE_RING = Ring((2.5, -2.5), math.pi / 2, 0.28, 7.5)
+
+
 def _wake_for(dt: float) -> int:
     return int(round(60 * 0.01 / dt))
 
@@ -270,10 +277,11 @@ def ring_impulse(
 def convergence_in_dt(rep: TheoryReport, mission: Mission | None = None) -> None:
     """The glider's own flights and a ring's impulse at 10 ms against 2.5 ms (N_w,max scaled)."""
     m = mission or load_mission("perch.yaml")
-    d = m.disturbance or DisturbanceSection()
     rings = {
-        "paper's planarized pair": replace(d.ring(), core_radius=0.03, model="paper_pair"),
-        "Kelvin ring (a = 0.15 R)": replace(d.ring(), core_radius=0.021, model="kelvin_ring"),
+        "paper's planarized pair": replace(CONVERGENCE_RING, core_radius=0.03, model="paper_pair"),
+        "Kelvin ring (a = 0.15 R)": replace(
+            CONVERGENCE_RING, core_radius=0.021, model="kelvin_ring"
+        ),
     }
     targets = {None: (0.05, 0.1), "Kelvin ring (a = 0.15 R)": (0.10, 0.2)}
     # Checked where the model meets the target (README); the rest reported against it.
@@ -314,7 +322,7 @@ def convergence_in_dt(rep: TheoryReport, mission: Mission | None = None) -> None
             gates.get((name, "pitch"), False),
         )
     g, vpm = m.glider.params(), m.model.params()
-    t_hit = 0.05 + 2.5 / d.speed  # the ring's centre reaches z = 0 ...
+    t_hit = 0.05 + 2.5 / CONVERGENCE_RING.speed  # the ring's centre reaches z = 0 ...
     x_mid = U * t_hit - (0.5 - vpm.ref_chord_fraction) * g.chord  # ... at the plate's mid-chord
     for name, ring in rings.items():
         r = ring.at((x_mid, -2.5))
