@@ -29,6 +29,14 @@ fixed offsets) is corrected by the Woodbury identity for a rank-2 column update,
 Γ = x₀ − Z S⁻¹ x₀[LEV, TEV], x₀ = 𝒦₀⁻¹b, Z = 𝒦₀⁻¹ΔC, S = I + Z[LEV, TEV] (2×2), about
 3 (N_b + 2)² multiply-adds a step. Otherwise the paper's fixed offsets ±δ along e_t.
 
+A ring meeting the wing takes the whole step in sub-steps (`encounter_substeps`): while a
+ring vortex is within `encounter_reach` of the chord (plus its core and a step's closing), and
+after a cut until the ring has faded and the wing has flown `encounter_wake` further, as many
+as keep the closing (or the wing's travel past its near wake) under `encounter_step`. Each
+sub-step sheds, so the wake may then hold `encounter_reserve` vortices over N_w,max. Every part
+depends on physical distance and time, not on Δt: README "the ring's impulse" has the
+measurements that made each necessary.
+
 Near a disturbance vortex the flow turns on the scale of its core, far shorter than one step's
 travel at the planner's Δt: a wake vortex whose step would exceed `SUBSTEP_FRACTION` of its
 distance to the nearest disturbance vortex (core included) is advanced in up to
@@ -73,8 +81,8 @@ INV_2PI = 1.0 / (2.0 * math.pi)
 SUBSTEP_FRACTION = 0.2
 MAX_SUBSTEPS = 64
 #: At most this many sub-steps of the whole step during a ring's encounter with the wing.
-MAX_ENCOUNTER = 16
-#: Columns of the per-pair state `pairs` (B, D, 5).
+MAX_ENCOUNTER = 32
+#: Columns of the per-pair state `pairs` (B, D, 6); the age runs on after a pair is removed.
 PAIR_DRIFT_X, PAIR_DRIFT_Z, PAIR_GAMMA, PAIR_AGE, PAIR_FADE, PAIR_IMPOSED = range(6)
 N_PAIR = 6
 #: Channels of the per-step output array.
@@ -214,27 +222,43 @@ def solve_surface(
 
 @ti.func
 def encounter_substeps(b, g, vort: ti.template(), dact: ti.template(), pairs: ti.template(), p):
-    """Sub-steps for the coming step: 1, or, while a live disturbance vortex is within one
-    step's relative travel of the wing (plus half a chord and its core), enough that the
-    wing and the ring close by at most `encounter_step` per sub-step (≤ MAX_ENCOUNTER)."""
+    """Sub-steps for the coming step: 1, or, while a live disturbance vortex is within
+    `encounter_reach` (plus its core and one step's relative travel) of the chord, enough
+    that the wing and the ring close by at most `encounter_step` per sub-step; and after a
+    pair was cut, until it has faded and the wing has flown `encounter_wake` further, enough
+    that the wing moves at most `encounter_step` past the wake the encounter shed (that wake,
+    LEVs over the suction side, passes the plate after the ring is gone). ≤ MAX_ENCOUNTER.
+
+    The window is measured from the nearest point of the chord, in metres: measured from
+    mid-chord with half a chord of reach, as it first was, a ring vortex passing 6 cm off an
+    edge was sub-stepped only through the travel slack, i.e. at 10 ms and not at 2.5 ms."""
     r_ref, v_ref, _ = _wing_kinematics(g, p.wing_arm)
     e_t = -ti.Vector([ti.cos(g[THETA]), ti.sin(g[THETA])])
     r_mid = r_ref + (0.5 * p.chord - p.ref_s) * e_t
+    v_w = v_ref.norm()
     n_sub = 1
     for q in range(dact.shape[1]):
+        age = pairs[b, q, PAIR_AGE]
+        after = ti.max(pairs[b, q, PAIR_FADE], 0.0) + p.encounter_wake / ti.max(v_w, 1e-6)
+        if age >= 0.0 and age < after:
+            n = ti.cast(ti.ceil(v_w * p.dt / p.encounter_step), ti.i32)
+            n_sub = ti.max(n_sub, ti.min(n, MAX_ENCOUNTER))
         if dact[b, q] != 0:
             a = ti.Vector([vort[b, 0, 2 * q], vort[b, 1, 2 * q]])
             c = ti.Vector([vort[b, 0, 2 * q + 1], vort[b, 1, 2 * q + 1]])
             sep = ti.max((a - c).norm(), 1e-6)
             drift = ti.Vector([pairs[b, q, PAIR_DRIFT_X], pairs[b, q, PAIR_DRIFT_Z]])
-            speed = v_ref.norm() + drift.norm()
+            # Closing speed of wing and ring: their relative velocity (the pair's drift; its
+            # self-induced speed on top where it is not imposed) and the edges' rotation.
+            speed = (drift - v_ref).norm() + 0.5 * p.chord * ti.abs(g[THETADOT])
             if pairs[b, q, PAIR_IMPOSED] == 0.0:
                 speed += ti.abs(vort[b, 2, 2 * q]) / (2.0 * math.pi * sep)
             travel = speed * p.dt
             for k in ti.static(range(2)):
                 r = a if k == 0 else c
-                reach = 0.5 * p.chord + travel + ti.sqrt(ti.sqrt(vort[b, 3, 2 * q + k]))
-                if (r - r_mid).norm() < reach:
+                along = clamp((r - r_mid).dot(e_t), -0.5 * p.chord, 0.5 * p.chord)
+                reach = p.encounter_reach + travel + ti.sqrt(ti.sqrt(vort[b, 3, 2 * q + k]))
+                if (r - r_mid - along * e_t).norm() < reach:
                     n = ti.cast(ti.ceil(travel / p.encounter_step), ti.i32)
                     n_sub = ti.max(n_sub, ti.min(n, MAX_ENCOUNTER))
     return n_sub
@@ -322,11 +346,14 @@ def _build(fp):
         decay_factor=fp,  # e^{-γ Δt}
         decay_rate=fp,  # γ, for sub-steps
         encounter_step=fp,  # closing distance of wing and ring per encounter sub-step [m]
+        encounter_reach=fp,  # a ring vortex this near the chord starts the sub-steps [m]
+        encounter_wake=fp,  # ... which go on until the wing has flown this far past a cut [m]
         alpha_crit=fp,
         lesp_crit=fp,  # LESP_crit: Γ_b1,crit / (|v_w| l_b)
         cut_offset=fp,  # chord line offset against n for the disturbance cut (0.02 c)
         n_bound=ti.i32,
         max_wake=ti.i32,
+        encounter_reserve=ti.i32,  # wake slots over N_w,max while in encounter sub-steps
     )
 
     @ti.kernel
@@ -391,6 +418,11 @@ def _build(fp):
                     if ti.static(vpm_wing):
                         n_sub = encounter_substeps(b, g, vort, dact, pairs, p)
                     h = p.dt / n_sub
+                    # Sub-steps shed n_sub times as many vortices: merging them into the oldest
+                    # at N_w,max would spend the wake's time span on the encounter itself.
+                    wake_limit = p.max_wake
+                    if n_sub > 1:
+                        wake_limit += p.encounter_reserve
                     decay = p.decay_factor
                     if n_sub > 1:
                         decay = ti.exp(-p.decay_rate * h)
@@ -614,6 +646,9 @@ def _build(fp):
                                             dact[b, q] = 0
                                     if dact[b, q] != 0:
                                         live_pairs += 1
+                                elif pairs[b, q, PAIR_AGE] >= 0.0:
+                                    # Removed: aged on, for the sub-steps after the encounter.
+                                    pairs[b, q, PAIR_AGE] += h
                             # Wake first (it reads the disturbance vortices' start positions).
                             for i in range(wake0, n_free):
                                 x = vort[b, 0, i]
@@ -652,7 +687,7 @@ def _build(fp):
                                 vort[b, 1, i] = vort[b, 1, i] + s_vel[b, 1, i] * h
                             # Merge the two oldest wake vortices while over N_w,max (the oldest
                             # slot accumulates); the vacated last slot gets Γ = 0.
-                            while nw > p.max_wake:
+                            while nw > wake_limit:
                                 j0 = wake0
                                 g0 = vort[b, 2, j0]
                                 g1 = vort[b, 2, j0 + 1]

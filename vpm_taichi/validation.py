@@ -7,9 +7,11 @@ LEV (small angles). Its errors are first order: they halve when N_b, Δt, the of
 core are refined together, which the convergence rows check. The operating point rows repeat
 Wagner and Theodorsen at the planner's U·Δt/c = 0.47 (7 m/s, 10 ms) and at 0.2 with the
 default model; the Δt-convergence rows compare the glider's own flights (the open-loop perch,
-with and without a ring) and a ring's impulse on a prescribed plate at 10, 5 and 2.5 ms.
-Rows marked `gate=False` are measured against the issue's target but do not fail the command
-(targets this model does not meet yet: README).
+with and without a ring) and a ring's impulse on a prescribed plate at 10, 5 and 2.5 ms; with
+a ring, as the mean over 9 aims within ±2 cm (`RING_AIMS`: one encounter is ill-conditioned
+in the aim, the mean is a smooth functional of it). Rows marked `gate=False` are measured
+against the issue's target but do not fail the command (targets this model does not meet yet,
+or the paper's pair in free flight, which the issue only asks to report: README).
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import numpy as np
 
 from . import theory
 from .glider import THETA, THETADOT, XDOT, ZDOT, GliderParams, X, Z
-from .missions import DisturbanceSection, Mission, load_mission
+from .missions import Mission, load_mission
 from .model import Ring, VPMParams
 from .rollout import Simulator
 from .scenarios import elevator_rates, impulsive_start
@@ -194,60 +196,110 @@ def operating_point(rep: TheoryReport, g: GliderParams, cfls=(0.2, 0.47)) -> Non
 CONVERGENCE_DT = (0.01, 0.005, 0.0025)
 
 
+#: The ring of the Δt-convergence rows, fired at t = 0.05 s: the paper's characterization
+#: (7.5 m/s, d = 0.28 m) from 2.5 m below the path, where the open-loop perch meets it in its
+#: pull-up. Fixed here, not taken from a mission's disturbance section, so the rows keep
+#: testing an encounter when the missions' rings move.
+CONVERGENCE_RING = Ring((2.5, -2.5), math.pi / 2, 0.28, 7.5)
+
+
 def _wake_for(dt: float) -> int:
     return int(round(60 * 0.01 / dt))
 
 
-def open_loop_perch(dt: float, ring: Ring | None = None, mission: Mission | None = None):
+def open_loop_perch(
+    dt: float,
+    ring: Ring | None = None,
+    mission: Mission | None = None,
+    aims: tuple[float, ...] | None = None,
+):
     """The open-loop perch (the mission's elevator schedule, 0.77 s) at Δt with N_w,max
-    scaled; the ring fired at the disturbance's inject time. Returns the final glider state."""
+    scaled; the ring fired at the disturbance's inject time. Returns the final glider state,
+    or with `aims` (and a ring) the mean final state over the ring moved by each along x."""
     m = mission or load_mission("perch.yaml")
     g = m.glider.params()
     sim = Simulator(g, replace(m.model.params(), max_wake=_wake_for(dt)), dt)
     steps = int(round(0.77 / dt))
     u = elevator_rates(m.simulation.elevator_rate_schedule, steps, dt)
-    state = sim.initial_state(np.asarray(m.simulation.initial_state, float))
+    offsets = np.zeros(1) if aims is None or ring is None else np.asarray(aims, float)
+    x0 = np.asarray(m.simulation.initial_state, float)
+    state = sim.initial_state(np.repeat(x0[None], len(offsets), axis=0))
     k0 = int(round(0.05 / dt))
     sim.rollout(state, u[:k0])
     if ring is not None:
-        sim.inject(state, ring)
+        _inject_at(sim, state, ring, offsets)
     sim.rollout(state, u[k0:])
-    return state.glider[0].copy()
+    return state.glider.mean(axis=0)
 
 
-def ring_impulse(dt: float, ring: Ring, glider: GliderParams, vpm: VPMParams) -> np.ndarray:
+def _inject_at(sim: Simulator, state, ring: Ring, offsets: np.ndarray) -> None:
+    """Inject `ring` into every instance, instance i's moved by offsets[i] along x."""
+    free = state.disturbance_active[0] == 0
+    sim.inject(state, ring)
+    q = int(np.argmax(free))
+    state.vortices[:, 0, 2 * q : 2 * q + 2] += offsets[:, None]
+
+
+#: Aim offsets [m] (along x) of the rows with a ring: a single encounter is ill-conditioned
+#: (0.2 mm of aim moved the 10 ms impulse by 18% before the encounter was converged; ±1 cm of
+#: aim moves the open-loop perch's final pitch by up to 0.14 rad, ±5% of ring speed by
+#: 0.18 rad), so the rows take the mean over 9 aims within ±2 cm.
+RING_AIMS = tuple(np.linspace(-0.02, 0.02, 9))
+
+
+def ring_impulse(
+    dt: float,
+    ring: Ring,
+    glider: GliderParams,
+    vpm: VPMParams,
+    aims: tuple[float, ...] | None = None,
+) -> np.ndarray:
     """The ring's impulse on a prescribed plate, ∫(F_ring − F_no ring) dt [N s]: the plate
-    translates at 7 m/s at 10° pitch and the ring, fired at t = 0.05 s, meets it at mid-chord."""
+    translates at 7 m/s at 10° pitch and the ring, fired at t = 0.05 s, meets it at mid-chord.
+    (2,), or with `aims` one row per aim, the ring moved by that much along x: (len(aims), 2)."""
     sim = Simulator(glider, replace(vpm, max_wake=_wake_for(dt)), dt)
     steps = int(round(0.6 / dt))
     kin = impulsive_start(U, math.radians(10.0), steps, dt)
     k0 = int(round(0.05 / dt))
+    offsets = np.zeros(1) if aims is None else np.asarray(aims, float)
     forces = []
     for r in (None, ring):
-        state = sim.initial_state(kin[0])
+        state = sim.initial_state(np.repeat(kin[:1], len(offsets), axis=0))
         first = sim.rollout(state, kinematics=kin[:k0])
         if r is not None:
-            sim.inject(state, r)
+            _inject_at(sim, state, r, offsets)
         second = sim.rollout(state, kinematics=kin[k0:])
-        forces.append(np.concatenate([first.force[0], second.force[0]]))
-    return (forces[1] - forces[0]).sum(axis=0) * dt
+        forces.append(np.concatenate([first.force, second.force], axis=1))
+    imp = (forces[1] - forces[0]).sum(axis=1) * dt
+    return imp[0] if aims is None else imp
 
 
 def convergence_in_dt(rep: TheoryReport, mission: Mission | None = None) -> None:
     """The glider's own flights and a ring's impulse at 10 ms against 2.5 ms (N_w,max scaled)."""
     m = mission or load_mission("perch.yaml")
-    d = m.disturbance or DisturbanceSection()
     rings = {
-        "paper's planarized pair": replace(d.ring(), core_radius=0.03, model="paper_pair"),
-        "Kelvin ring (a = 0.15 R)": replace(d.ring(), core_radius=0.021, model="kelvin_ring"),
+        "paper's planarized pair": replace(CONVERGENCE_RING, core_radius=0.03, model="paper_pair"),
+        "Kelvin ring (a = 0.15 R)": replace(
+            CONVERGENCE_RING, core_radius=0.021, model="kelvin_ring"
+        ),
     }
     targets = {None: (0.05, 0.1), "Kelvin ring (a = 0.15 R)": (0.10, 0.2)}
+    # Checked where the model meets the target (README); the rest reported against it.
+    gates = {
+        (None, "position"): False,
+        (None, "pitch"): True,
+        ("Kelvin ring (a = 0.15 R)", "position"): True,
+        ("Kelvin ring (a = 0.15 R)", "pitch"): True,
+    }
     for name, ring in [(None, None), *rings.items()]:
         coarse, fine = (
-            open_loop_perch(dt, ring, m) for dt in (CONVERGENCE_DT[0], CONVERGENCE_DT[-1])
+            open_loop_perch(dt, ring, m, RING_AIMS)
+            for dt in (CONVERGENCE_DT[0], CONVERGENCE_DT[-1])
         )
         pos_tol, th_tol = targets.get(name, (0.10, 0.2))
-        case = "Δt convergence, open-loop perch" + ("" if name is None else f" + {name}")
+        case = "Δt convergence, open-loop perch" + (
+            "" if name is None else f" + {name}, mean over 9 aims ±2 cm"
+        )
         dpos = float(np.hypot(*(coarse[:2] - fine[:2])))
         rep.add(
             case,
@@ -257,7 +309,7 @@ def convergence_in_dt(rep: TheoryReport, mission: Mission | None = None) -> None
             dpos,
             pos_tol,
             f"x, z = ({coarse[X]:.3f}, {coarse[Z]:.3f}) vs ({fine[X]:.3f}, {fine[Z]:.3f}) m",
-            False,
+            gates.get((name, "position"), False),
         )
         rep.add(
             case,
@@ -267,26 +319,28 @@ def convergence_in_dt(rep: TheoryReport, mission: Mission | None = None) -> None
             float(coarse[THETA] - fine[THETA]),
             th_tol,
             "",
-            False,
+            gates.get((name, "pitch"), False),
         )
     g, vpm = m.glider.params(), m.model.params()
-    t_hit = 0.05 + 2.5 / d.speed  # the ring's centre reaches z = 0 ...
+    t_hit = 0.05 + 2.5 / CONVERGENCE_RING.speed  # the ring's centre reaches z = 0 ...
     x_mid = U * t_hit - (0.5 - vpm.ref_chord_fraction) * g.chord  # ... at the plate's mid-chord
     for name, ring in rings.items():
         r = ring.at((x_mid, -2.5))
-        imp = {dt: ring_impulse(dt, r, g, vpm) for dt in CONVERGENCE_DT}
+        shots = {dt: ring_impulse(dt, r, g, vpm, RING_AIMS) for dt in CONVERGENCE_DT}
+        imp = {dt: j.mean(axis=0) for dt, j in shots.items()}
         ref = imp[CONVERGENCE_DT[-1]]
         for dt in CONVERGENCE_DT[:-1]:
             rel = float(np.linalg.norm(imp[dt] - ref) / np.linalg.norm(ref))
+            spread = shots[dt][:, 1].std()
             rep.add(
                 f"Δt convergence, ring impulse on a prescribed plate, {name}",
-                f"|J({dt * 1000:g} ms) − J(2.5 ms)| / |J(2.5 ms)|",
+                f"mean over 9 aims ±2 cm: |J({dt * 1000:g} ms) − J(2.5 ms)| / |J(2.5 ms)|",
                 float(np.linalg.norm(imp[dt])),
                 float(np.linalg.norm(ref)),
                 rel,
                 0.2,
-                f"J = ({imp[dt][0]:+.3f}, {imp[dt][1]:+.3f}) vs ({ref[0]:+.3f}, {ref[1]:+.3f}) N s",
-                False,
+                f"J = ({imp[dt][0]:+.3f}, {imp[dt][1]:+.3f}) vs ({ref[0]:+.3f}, {ref[1]:+.3f}) N s;"
+                f" single aims J_z ± {spread:.2f}",
             )
 
 
