@@ -367,15 +367,15 @@ def test_ring_bound_needs_a_disturbance():
 
 def test_knowing_the_ring_perches_in_the_ideal_world():
     """The disturbed perch's regression (deterministic: `sitl: {ideal: true}`, the shipped
-    planner): blind to the ring the controller ends over 20 cm off; hearing it on the launcher,
-    under half that. In f32, as `vpm fly` flies. (The encounter amplifies rounding: f32 or
-    f64, one thread or two move the pair between (10, 36) and (14, 32) cm, so the issue's
-    "compensated under 12 cm" is asserted as the ratio.)"""
+    planner, f32 as `vpm fly` flies): hearing the ring on the launcher, the compensated
+    controller ends under 12 cm; blind to it, the same controller ends over 20 cm off."""
     from vpm_taichi import runtime
 
     runtime.init("cpu", "f32")
     data = load_mission("perch_disturbed.yaml").model_dump()
     data["sitl"] = {"ideal": True}
+    for k in ("link_latency_s", "mocap_latency_s"):  # the controller's follow the world's
+        data["controller"].pop(k)
     m = parse_mission(data)
     sim = scenarios.simulator_for(m)
     plan = flight.offline_plan(m, perching.PerchPlanner(sim, m.perch_settings()))
@@ -383,4 +383,4 @@ def test_knowing_the_ring_perches_in_the_ideal_world():
         c: flight.fly(m, condition=c, seed=0, fast=True, plan=plan, record_wake=False).final_error
         for c in ("compensated", "uncompensated")
     }
-    assert err["uncompensated"] > 0.20 and err["compensated"] < 0.5 * err["uncompensated"], err
+    assert err["compensated"] < 0.12 < 0.20 < err["uncompensated"], err
