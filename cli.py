@@ -253,8 +253,26 @@ def plan(
     out: Annotated[Path | None, typer.Option(help="Plan file (.npz).")] = None,
     log: Annotated[Path | None, typer.Option(help="Rerun log (.rrd).")] = None,
     json_path: Annotated[Path | None, typer.Option("--json", help="Write a summary.")] = None,
-    sweep: Annotated[bool, typer.Option(help="Initial-ẋ sweep of the plan's policies.")] = False,
+    sweep: Annotated[
+        bool, typer.Option(help="Initial-condition sweep of the plan's policies (ẋ by default).")
+    ] = False,
     sweep_points: Annotated[int, typer.Option(min=2, max=1001)] = 21,
+    sweep_state: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="The state slice to sweep: xdot, zdot, theta or z (repeat for several; "
+            "implies --sweep). Default: xdot."
+        ),
+    ] = None,
+    sweep_range: Annotated[
+        list[str] | None,
+        typer.Option(
+            metavar="LO,HI",
+            help="The range of each --sweep-state, in order, as LO,HI (e.g. -0.5,0.5; "
+            "default: ẋ [6, 8] m/s; ż, θ, z the nominal's initial value ± 1 m/s, ± 0.1 rad, "
+            "± 0.1 m).",
+        ),
+    ] = None,
     figure: Annotated[Path | None, typer.Option(help="Sweep figure (.png).")] = None,
     arch: Annotated[ArchChoice, typer.Option(help="Taichi backend.")] = ArchChoice.cpu,
     threads: Annotated[int | None, typer.Option(min=1, help="CPU threads.")] = None,
@@ -281,13 +299,15 @@ def plan(
         iterations=iterations,
         out=out,
         log=log,
-        sweep=sweep,
+        sweep=sweep or bool(sweep_state) or bool(sweep_range),
         sweep_points=sweep_points,
         figure=figure,
         arch=arch.value,
         threads=threads,
         workers=workers,
         ray_address=ray_address,
+        sweep_states=sweep_state or ("xdot",),
+        sweep_ranges=sweep_range,
     )
     typer.echo(result.summary())
     if json_path is not None:

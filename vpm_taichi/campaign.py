@@ -225,25 +225,30 @@ def fly_trial(context: tuple, item: tuple[str, int]):
     return fly(m, condition=condition, seed=seed, fast=True, plan=plan)
 
 
-def sweep_chunk(context: tuple, x_dot: np.ndarray):
-    """The initial-ẋ sweep of `vpm plan --sweep` over some of its points: context (mission,
-    plan, FD gains) → perching.Sweep for those points (its rollouts are per instance, so a
-    chunk's rows equal the whole sweep's)."""
+def sweep_chunk(context: tuple, item: tuple[str, np.ndarray]):
+    """A state slice of `vpm plan --sweep` over some of its points: context (mission, plan,
+    FD gains), item (state name, values) → perching.Sweep for those points (its rollouts are
+    per instance, so a chunk's rows equal the whole sweep's)."""
     from . import perching, scenarios
 
     m, plan, fd_gains = context
+    state, values = item
     sim = scenarios.simulator_for(m)
     planner = perching.PerchPlanner(sim, m.perch_settings())
     base = sim.initial_state(np.asarray(m.simulation.initial_state, float))
     ring = perching.ring_from(m.disturbance, sim.dt)
-    return perching.sweep_initial_speed(planner, base, plan, fd_gains, np.asarray(x_dot), ring)
+    return perching.sweep_initial_state(
+        planner, base, plan, fd_gains, state, np.asarray(values), ring
+    )
 
 
 def merge_sweeps(parts: Sequence):
-    """One perching.Sweep from chunks in the order of their points."""
+    """One perching.Sweep from chunks of one state slice in the order of their points."""
     from .perching import Sweep
 
     first = parts[0]
+    if any(p.state != first.state for p in parts):
+        raise ValueError("merge_sweeps: chunks of different state slices")
 
     def cat(name: str) -> dict[str, np.ndarray]:
         return {
@@ -251,8 +256,9 @@ def merge_sweeps(parts: Sequence):
         }
 
     return Sweep(
-        np.concatenate([p.x_dot for p in parts]),
-        first.nominal_x_dot,
+        first.state,
+        np.concatenate([p.values for p in parts]),
+        first.nominal,
         first.tolerance,
         cat("cost"),
         cat("error"),
@@ -261,9 +267,9 @@ def merge_sweeps(parts: Sequence):
     )
 
 
-def sweep_chunks(x_dot: np.ndarray, workers: int) -> list[np.ndarray]:
+def sweep_chunks(values: np.ndarray, workers: int) -> list[np.ndarray]:
     """The sweep's points in `workers` contiguous chunks (none empty)."""
-    return [c for c in np.array_split(np.asarray(x_dot), max(1, workers)) if len(c)]
+    return [c for c in np.array_split(np.asarray(values), max(1, workers)) if len(c)]
 
 
 def plan_task(context: None, m) -> Any:

@@ -17,7 +17,7 @@ import os
 import sys
 import time
 import zipfile
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from datetime import datetime
 from pathlib import Path
@@ -414,11 +414,17 @@ def plan(
     threads: int | None = None,
     workers: int | None = None,
     ray_address: str | None = None,
+    sweep_states: Sequence[str] = ("xdot",),
+    sweep_ranges: Sequence[tuple[float, float] | str] | None = None,
 ) -> PlanReport:
     """Plan the perch (MPPI over VPM rollouts) and its least-squares TVLQR policy; save the
-    plan (.npz) and its Rerun log, and with `sweep` the initial-ẋ sweep and its figure.
-    `workers` / `ray_address`: the sweep's points in chunks on Ray (`campaign`), the same
-    rows as the serial sweep's."""
+    plan (.npz) and its Rerun log, and with `sweep` the initial-condition sweep over each of
+    `sweep_states` (perching.SWEEP_STATES: xdot, zdot, theta, z) and its figure;
+    `sweep_ranges` one (lo, hi) or "LO,HI" per state, or each state's default (ẋ [6, 8] m/s,
+    the others the nominal's initial value ± 1 m/s, 0.1 rad, 0.1 m). `workers` /
+    `ray_address`: the sweep's points in chunks on Ray (`campaign`), the same rows as the
+    serial sweep's."""
+    slices = _sweep_slices(sweep_states, sweep_ranges) if sweep else []
     distributed = workers is not None or ray_address is not None
     if distributed:
         if not sweep:
@@ -494,30 +500,48 @@ def plan(
     if sweep:
         fd = planner.fd_model(base, result.x_nominal, result.u_nominal, ring)
         fd_gains = planner.gains(fd)
-        x_dot = np.linspace(6.0, 8.0, sweep_points)
+        grids = []
+        for spec, span in slices:
+            lo, hi = span or spec.default_range(float(result.x_nominal[0, spec.index]))
+            grids.append((spec, lo, hi, np.linspace(lo, hi, sweep_points)))
         if distributed:
-            sw = _sweep_distributed(m, result, fd_gains, x_dot, workers, ray_address)
+            items = [(spec.name, values) for spec, _, _, values in grids]
+            sweeps = _sweep_distributed(m, result, fd_gains, items, workers, ray_address)
         else:
-            sw = perching.sweep_initial_speed(planner, base, result, fd_gains, x_dot, ring)
-        recording.log_sweep(rec, sw)
-        fig = figure or LOG_DIR / f"sweep-{stamp}.png"
+            sweeps = [
+                perching.sweep_initial_state(
+                    planner, base, result, fd_gains, spec.name, values, ring
+                )
+                for spec, _, _, values in grids
+            ]
         from . import figures
 
-        figures.sweep_figure(sw, fig)
-        lines.append(f"sweep of initial ẋ over [6, 8] m/s ({sweep_points} points), closed loop:")
-
-        def span(roa) -> str:
-            return f"[{roa[0]:.2f}, {roa[1]:.2f}] m/s" if roa else "none"
-
-        for name in sw.cost:
+        summaries = []
+        for (spec, lo, hi, _), sw in zip(grids, sweeps, strict=True):
+            recording.log_sweep(rec, sw)
+            fig = _sweep_figure_path(figure, stamp, spec.name, len(grids))
+            figures.sweep_figure(sw, fig)
             lines.append(
-                f"  {name:>9}: median cost {np.median(sw.cost[name]):.3g}; region of attraction"
-                f" for < 5 cm to x_d {span(sw.roa(name))}, to the nominal's end "
-                f"{span(sw.roa(name, tracking=True))}"
+                f"sweep of initial {spec.symbol} over [{lo:g}, {hi:g}] {spec.unit} "
+                f"({sweep_points} points), closed loop:"
             )
-        lines.append(f"figure: {fig}")
-        record["sweep"] = sw.summary()
-        record["figure"] = str(fig)
+            digits = 2 if spec.unit == "m/s" else 3
+
+            def span(roa, digits: int = digits, unit: str = spec.unit) -> str:
+                return f"[{roa[0]:.{digits}f}, {roa[1]:.{digits}f}] {unit}" if roa else "none"
+
+            for name in sw.cost:
+                lines.append(
+                    f"  {name:>9}: median cost {np.median(sw.cost[name]):.3g}; region of "
+                    f"attraction for < 5 cm to x_d {span(sw.roa(name))}, to the nominal's end "
+                    f"{span(sw.roa(name, tracking=True))}"
+                )
+            lines.append(f"figure: {fig}")
+            summaries.append((sw.summary(), str(fig)))
+        record["sweep"], record["figure"] = summaries[0]
+        if len(summaries) > 1:
+            record["sweeps"] = [sm for sm, _ in summaries]
+            record["figures"] = [f for _, f in summaries]
     recording.close_recording(rec)
     lines.append(f"plan: {out}\nlog: {log}\nopen it with: {rerun_command(log)}")
     return PlanReport(record, lines)
@@ -623,23 +647,83 @@ def ring_bound(
     )
 
 
-def _sweep_distributed(m, plan, fd_gains, x_dot, workers, address):
-    """The sweep's points in one chunk per worker on Ray, merged in order."""
+def _sweep_range(spec, given: tuple[float, float] | str) -> tuple[float, float]:
+    """One --sweep-range: (lo, hi) or "LO,HI", finite and lo < hi."""
+    try:
+        lo, hi = (float(v) for v in given.split(",")) if isinstance(given, str) else given
+    except ValueError:
+        raise CommandError(f"--sweep-range for {spec.name}: give LO,HI, got {given!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise CommandError(f"--sweep-range for {spec.name}: need finite LO < HI, got {lo} {hi}")
+    return float(lo), float(hi)
+
+
+def _sweep_slices(
+    states: Sequence[str], ranges: Sequence[tuple[float, float] | str] | None
+) -> list[tuple[Any, tuple[float, float] | None]]:
+    """(perching.SweepState, its (lo, hi) or None for the default) per `--sweep-state`; a
+    bad name, a repeated one, a range count other than the states' or an empty range is a
+    CommandError."""
+    from .perching import sweep_state
+
+    states = list(states) or ["xdot"]
+    specs = []
+    for name in states:
+        try:
+            specs.append(sweep_state(name))
+        except KeyError as err:
+            raise CommandError(f"--sweep-state: {err.args[0]}") from None
+    if len(set(states)) < len(states):
+        raise CommandError(f"--sweep-state: each state once ({', '.join(states)})")
+    if not ranges:
+        return [(spec, None) for spec in specs]
+    if len(ranges) != len(specs):
+        raise CommandError(
+            f"--sweep-range: one LO,HI per --sweep-state ({len(specs)} states, "
+            f"{len(ranges)} ranges)"
+        )
+    return [(spec, _sweep_range(spec, r)) for spec, r in zip(specs, ranges, strict=True)]
+
+
+def _sweep_figure_path(figure: Path | None, stamp: str, state: str, count: int) -> Path:
+    """The sweep figure: --figure or logs/sweep-STAMP.png; with several states one per
+    state, the state's name before the suffix."""
+    path = figure or LOG_DIR / f"sweep-{stamp}.png"
+    return path if count == 1 else path.with_name(f"{path.stem}-{state}{path.suffix}")
+
+
+def _describe_chunk(item: tuple[str, np.ndarray]) -> str:
+    from .perching import SWEEP_STATES
+
+    spec, values = SWEEP_STATES[item[0]], item[1]
+    return f"sweep chunk {spec.symbol}0 = {values[0]:.3f}..{values[-1]:.3f} {spec.unit}"
+
+
+def _sweep_distributed(m, plan, fd_gains, items, workers, address) -> list:
+    """The sweeps' points, (state, values) per slice, in one chunk per worker per slice on
+    Ray; one perching.Sweep per slice, merged in order."""
     from .campaign import CampaignError, RayPool, merge_sweeps, ordered, sweep_chunk, sweep_chunks
 
     try:
         with RayPool(workers, address) as pool:
-            chunks = sweep_chunks(x_dot, pool.workers)
+            tasks = [
+                (k, (state, c))
+                for k, (state, values) in enumerate(items)
+                for c in sweep_chunks(values, pool.workers)
+            ]
             parts = ordered(
                 pool,
                 sweep_chunk,
                 (m, plan, fd_gains),
-                chunks,
-                describe=lambda c: f"sweep chunk ẋ0 = {c[0]:.3f}..{c[-1]:.3f} m/s",
+                [t for _, t in tasks],
+                describe=_describe_chunk,
             )
     except CampaignError as err:
         raise CommandError(err.message, err.code) from None
-    return merge_sweeps(parts)
+    return [
+        merge_sweeps([p for (j, _), p in zip(tasks, parts, strict=True) if j == k])
+        for k in range(len(items))
+    ]
 
 
 # --- fly ------------------------------------------------------------------------------------

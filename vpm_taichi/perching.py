@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .glider import NX, THETA, XDOT, X, Z
+from .glider import NX, THETA, XDOT, ZDOT, X, Z
 from .model import Ring
 from .mppi import MPPI, MPPIConfig, MPPIResult, terminal_cost
 from .policy import LinearModel, applied_rates, finite_difference, fit_least_squares, tvlqr
@@ -306,26 +306,72 @@ class PerchPlanner:
         return float(terminal_cost(traj[-1], self.target, self.weights))
 
 
+@dataclass(frozen=True)
+class SweepState:
+    """One state slice `vpm plan --sweep` can sweep: its CLI name, index in the glider state,
+    symbol, unit, JSON key and its default range, either `span` (absolute) or the nominal's
+    initial value ± `half_width`."""
+
+    name: str
+    index: int
+    symbol: str
+    unit: str
+    key: str
+    span: tuple[float, float] | None = None
+    half_width: float = 0.0
+
+    def default_range(self, nominal: float) -> tuple[float, float]:
+        if self.span is not None:
+            return self.span
+        return nominal - self.half_width, nominal + self.half_width
+
+
+SWEEP_STATES: dict[str, SweepState] = {
+    s.name: s
+    for s in (
+        SweepState("xdot", XDOT, "ẋ", "m/s", "x_dot", span=(6.0, 8.0)),
+        SweepState("zdot", ZDOT, "ż", "m/s", "z_dot", half_width=1.0),
+        SweepState("theta", THETA, "θ", "rad", "theta", half_width=0.1),
+        SweepState("z", Z, "z", "m", "z", half_width=0.1),
+    )
+}
+
+
+def sweep_state(name: str) -> SweepState:
+    """The slice called `name` (KeyError naming the known ones otherwise)."""
+    try:
+        return SWEEP_STATES[name]
+    except KeyError:
+        raise KeyError(f"unknown state {name!r}; one of {', '.join(SWEEP_STATES)}") from None
+
+
 @dataclass
 class Sweep:
-    """Closed-loop final cost and position error against the initial ẋ (paper Fig. ic-sweep).
+    """Closed-loop final cost and position error against one initial state (paper Fig.
+    ic-sweep: ẋ; ż, θ and z are the other slices).
 
-    x_dot (S,); per policy name ("open loop", "LS-TVLQR", "FD-TVLQR"): cost (S,) J, error (S,)
+    state: the swept slice's name (SWEEP_STATES); values (S,) its initial values; nominal the
+    plan's own; per policy name ("open loop", "LS-TVLQR", "FD-TVLQR"): cost (S,) J, error (S,)
     final distance to x_d [m], tracking (S,) final distance to the nominal's end [m], traj
-    (S, N+1, 7). `roa` is the interval of ẋ around the nominal whose error stays under
-    `tolerance` (None if the nominal's own does not)."""
+    (S, N+1, 7). `roa` is the interval of the state around the nominal whose error stays
+    under `tolerance` (None if the nominal's own does not)."""
 
-    x_dot: np.ndarray
-    nominal_x_dot: float
+    state: str
+    values: np.ndarray
+    nominal: float
     tolerance: float
     cost: dict[str, np.ndarray]
     error: dict[str, np.ndarray]
     tracking: dict[str, np.ndarray]
     traj: dict[str, np.ndarray]
 
+    @property
+    def spec(self) -> SweepState:
+        return SWEEP_STATES[self.state]
+
     def roa(self, name: str, tracking: bool = False) -> tuple[float, float] | None:
         ok = (self.tracking if tracking else self.error)[name] < self.tolerance
-        i = int(np.argmin(np.abs(self.x_dot - self.nominal_x_dot)))
+        i = int(np.argmin(np.abs(self.values - self.nominal)))
         if not ok[i]:
             return None
         lo = hi = i
@@ -333,23 +379,58 @@ class Sweep:
             lo -= 1
         while hi < len(ok) - 1 and ok[hi + 1]:
             hi += 1
-        return float(self.x_dot[lo]), float(self.x_dot[hi])
+        return float(self.values[lo]), float(self.values[hi])
 
     def summary(self) -> dict:
+        """JSON: the values under the state's key ("x_dot", "z_dot", "theta", "z") and the
+        regions of attraction under "roa_<key>" / "tracking_roa_<key>"."""
+        key = self.spec.key
         return {
-            "x_dot": self.x_dot.tolist(),
+            "state": self.state,
+            key: self.values.tolist(),
             "tolerance_m": self.tolerance,
             "policies": {
                 n: {
                     "cost": self.cost[n].tolist(),
                     "position_error_m": self.error[n].tolist(),
                     "tracking_error_m": self.tracking[n].tolist(),
-                    "roa_x_dot": self.roa(n),
-                    "tracking_roa_x_dot": self.roa(n, tracking=True),
+                    f"roa_{key}": self.roa(n),
+                    f"tracking_roa_{key}": self.roa(n, tracking=True),
                 }
                 for n in self.cost
             },
         }
+
+
+def sweep_initial_state(
+    planner: PerchPlanner,
+    base: BatchState,
+    plan: Plan,
+    fd_gains: np.ndarray,
+    state: str,
+    values: np.ndarray,
+    ring: RingEvent | None = None,
+    tolerance: float = 0.05,
+) -> Sweep:
+    """Fly the plan from the nominal's initial state with `state` set to each of `values`,
+    open loop, with LS-TVLQR and with FD-TVLQR."""
+    index = sweep_state(state).index
+    values = np.asarray(values, float)
+    x0 = np.tile(plan.x_nominal[0], (len(values), 1))
+    x0[:, index] = values
+    laws = {
+        "open loop": None,
+        "LS-TVLQR": plan.feedback_law(),
+        "FD-TVLQR": FeedbackLaw(plan.x_nominal[:-1], fd_gains, plan.u_nominal),
+    }
+    out = Sweep(state, values, float(plan.x_nominal[0, index]), tolerance, {}, {}, {}, {})
+    for name, law in laws.items():
+        traj = planner.closed_loop(base, x0, law, plan.u_nominal, ring).traj
+        out.traj[name] = traj
+        out.cost[name] = terminal_cost(traj[:, -1], planner.target, planner.weights)
+        out.error[name] = position_error(traj, planner.target)
+        out.tracking[name] = position_error(traj, plan.x_nominal[-1])
+    return out
 
 
 def sweep_initial_speed(
@@ -361,22 +442,8 @@ def sweep_initial_speed(
     ring: RingEvent | None = None,
     tolerance: float = 0.05,
 ) -> Sweep:
-    """Fly the plan from initial ẋ values open loop, with LS-TVLQR and with FD-TVLQR."""
-    x0 = np.tile(plan.x_nominal[0], (len(x_dot), 1))
-    x0[:, XDOT] = x_dot
-    laws = {
-        "open loop": None,
-        "LS-TVLQR": plan.feedback_law(),
-        "FD-TVLQR": FeedbackLaw(plan.x_nominal[:-1], fd_gains, plan.u_nominal),
-    }
-    out = Sweep(x_dot, float(plan.x_nominal[0, XDOT]), tolerance, {}, {}, {}, {})
-    for name, law in laws.items():
-        traj = planner.closed_loop(base, x0, law, plan.u_nominal, ring).traj
-        out.traj[name] = traj
-        out.cost[name] = terminal_cost(traj[:, -1], planner.target, planner.weights)
-        out.error[name] = position_error(traj, planner.target)
-        out.tracking[name] = position_error(traj, plan.x_nominal[-1])
-    return out
+    """The initial-ẋ sweep (sweep_initial_state over "xdot")."""
+    return sweep_initial_state(planner, base, plan, fd_gains, "xdot", x_dot, ring, tolerance)
 
 
 def ring_from(disturbance, dt: float, start_time: float = 0.0) -> RingEvent | None:

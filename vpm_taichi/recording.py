@@ -268,21 +268,33 @@ def log_plan(
 SWEEP_COLORS = {"open loop": (120, 120, 120), "LS-TVLQR": (30, 120, 220), "FD-TVLQR": (220, 80, 30)}
 
 
+#: Each slice's sweep timeline (its values × 1000, rounded) and where its entities go.
+SWEEP_TIMELINES = {
+    "xdot": "initial_xdot_mm_s",
+    "zdot": "initial_zdot_mm_s",
+    "theta": "initial_theta_mrad",
+    "z": "initial_z_mm",
+}
+
+
 def log_sweep(rec: rr.RecordingStream, sweep) -> None:
-    """The initial-ẋ sweep: each policy's closed-loop paths, final cost and error against ẋ₀
-    (on the timeline `initial_xdot_mm_s`)."""
-    idx = [rr.TimeColumn("initial_xdot_mm_s", sequence=np.round(sweep.x_dot * 1000).astype(int))]
+    """An initial-condition sweep: each policy's closed-loop paths, final cost and error
+    against the swept state (ẋ: under sweep/ on the timeline `initial_xdot_mm_s`; another
+    slice under sweep_<state>/ on its SWEEP_TIMELINES one)."""
+    timeline = SWEEP_TIMELINES[sweep.state]
+    idx = [rr.TimeColumn(timeline, sequence=np.round(sweep.values * 1000).astype(int))]
+    group = "sweep" if sweep.state == "xdot" else f"sweep_{sweep.state}"
     for name, traj in sweep.traj.items():
         key = name.lower().replace(" ", "_")
         col = SWEEP_COLORS[name]
         rec.log(
-            f"{SCENE}/sweep/{key}",
+            f"{SCENE}/{group}/{key}",
             rr.LineStrips3D([_xyz(t[:, [X, Z]]) for t in traj], colors=[col], radii=0.002),
             static=True,
         )
         for what, values in (("cost", sweep.cost[name]), ("position_error_m", sweep.error[name])):
             style = rr.SeriesLines(names=name, colors=[col])
-            _series(rec, f"{PLOTS}/sweep/{what}/{key}", idx, values, style)
+            _series(rec, f"{PLOTS}/{group}/{what}/{key}", idx, values, style)
 
 
 def flight_blueprint() -> rrb.Blueprint:
