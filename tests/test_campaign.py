@@ -72,6 +72,24 @@ def test_plan_sweep_on_two_workers_equals_serial(tmp_path, ray_session):
     serial = commands.plan(m, out=tmp_path / "a.npz", log=tmp_path / "a.rrd", **kw)
     dist = commands.plan(m, out=tmp_path / "b.npz", log=tmp_path / "b.rrd", workers=2, **kw)
     assert serial.record["sweep"] == dist.record["sweep"]
+    assert serial.record["sweep"]["state"] == "xdot" and "sweeps" not in serial.record
+
+
+def test_plan_sweep_of_two_slices_on_two_workers_equals_serial(tmp_path, ray_session):
+    m = _mission(tmp_path)
+    kw = {
+        "iterations": 1,
+        "sweep": True,
+        "sweep_points": 3,
+        "sweep_states": ("zdot", "theta"),
+        "sweep_ranges": ((-0.5, 0.5), "-0.05,0.05"),
+    }
+    serial = commands.plan(m, out=tmp_path / "a.npz", log=tmp_path / "a.rrd", **kw)
+    dist = commands.plan(m, out=tmp_path / "b.npz", log=tmp_path / "b.rrd", workers=2, **kw)
+    assert [s["state"] for s in serial.record["sweeps"]] == ["zdot", "theta"]
+    assert serial.record["sweeps"][1]["theta"] == [-0.05, 0.0, 0.05]
+    assert serial.record["sweeps"] == dist.record["sweeps"]
+    assert serial.record["sweep"] == dist.record["sweeps"][0]
 
 
 def _die_once(flag: str, item: int) -> tuple[int, int]:

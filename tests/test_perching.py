@@ -9,6 +9,7 @@ from rerun.chunk import RrdReader
 from typer.testing import CliRunner
 
 from cli import app
+from vpm_taichi import commands, scenarios
 from vpm_taichi.glider import GliderParams
 from vpm_taichi.model import Ring, VPMParams
 from vpm_taichi.mppi import MPPIConfig
@@ -78,6 +79,63 @@ def test_plan_tracks_its_nominal_and_round_trips(tmp_path):
     np.testing.assert_array_equal(back.gains, plan.gains)
     np.testing.assert_array_equal(back.x_nominal, plan.x_nominal)
     assert back.cost_history == pytest.approx(plan.cost_history)
+
+
+TINY = "planner: {samples: 32, horizon_steps: 40}\npolicy: {samples: 32}\n"
+
+
+def test_a_zdot_sweep_holds_the_nominal_and_the_plans_own_error(tmp_path):
+    mission = tmp_path / "m.yaml"
+    mission.write_text(TINY)
+    rep = commands.plan(
+        str(mission),
+        iterations=1,
+        out=tmp_path / "p.npz",
+        log=tmp_path / "p.rrd",
+        figure=tmp_path / "s.png",
+        sweep=True,
+        sweep_states=("zdot",),
+        sweep_points=3,
+    )
+    sw = rep.record["sweep"]
+    # the default range is the nominal's initial ż (0) ± 1 m/s, the nominal in the middle
+    assert sw["state"] == "zdot" and sw["z_dot"] == [-1.0, 0.0, 1.0]
+    i = sw["z_dot"].index(0.0)
+    own = rep.record["final_error"]["position_m"]  # the plan's nominal end
+    for name, row in sw["policies"].items():
+        assert row["position_error_m"][i] == pytest.approx(own, abs=1e-6), name
+        assert row["tracking_error_m"][i] == pytest.approx(0.0, abs=1e-6), name
+    # ... and the plan's own closed loop from there (one instance) gives that very row
+    plan = Plan.load(tmp_path / "p.npz")
+    m = commands.load(str(mission), {})
+    planner = PerchPlanner(scenarios.simulator_for(m), m.perch_settings())
+    base = planner.sim.initial_state(X0)
+    alone = planner.closed_loop(base, X0[None], plan.feedback_law(), plan.u_nominal).traj
+    assert position_error(alone, planner.target)[0] == pytest.approx(
+        sw["policies"]["LS-TVLQR"]["position_error_m"][i], abs=1e-9
+    )
+    assert "sweep of initial ż over [-1, 1] m/s (3 points), closed loop:" in rep.lines
+    assert "roa_z_dot" in sw["policies"]["FD-TVLQR"] and (tmp_path / "s.png").stat().st_size
+    entities = {c.entity_path for c in RrdReader(tmp_path / "p.rrd").stream()}
+    assert "/world/sweep_zdot/ls-tvlqr" in entities and "/world/sweep/ls-tvlqr" not in entities
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        (["--sweep-state", "zeta"], "unknown state 'zeta'; one of xdot, zdot, theta, z"),
+        (["--sweep-state", "z", "--sweep-range", "1,0"], "LO < HI"),
+        (["--sweep-state", "z", "--sweep-range", "a"], "give LO,HI"),
+        (["--sweep-state", "z", "--sweep-state", "theta", "--sweep-range", "0,1"], "one LO,HI"),
+    ],
+)
+def test_a_bad_sweep_state_or_range_is_one_line(tmp_path, args, expected):
+    mission = tmp_path / "m.yaml"
+    mission.write_text(TINY)
+    res = CliRunner().invoke(app, ["plan", "-m", str(mission), "--sweep", *args])
+    assert res.exit_code == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and expected in lines[0], lines
 
 
 def test_vpm_plan_writes_plan_log_and_sweep(tmp_path):
