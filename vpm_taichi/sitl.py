@@ -201,8 +201,7 @@ class SimWorld:
             if self.ring is not None and t >= self.ring.t_fire:
                 ring = self.ring.ring.after(t - self.ring.t_fire)
                 u = ring_velocity(ring, c.sensor_position, self.truth.layout.core_radius)
-                towards = -(u[0] * math.cos(c.sensor_facing) + u[1] * math.sin(c.sensor_facing))
-                p = 0.5 * self.setup.glider.air_density * max(towards, 0.0) ** 2
+                p = self._stagnation(u, c.sensor_facing)
             out.append((t, float(p + noise)))
         return out
 
@@ -258,10 +257,13 @@ class SimWorld:
         `position` whose outward normal is along `facing` [rad], with its noise [Pa]."""
         p = np.array([[position]], self.state.vortices.dtype)
         u = numpy_model.free_velocity(p, self.state.vortices)[0, 0]
-        towards = -(u[0] * math.cos(facing) + u[1] * math.sin(facing))
-        rho = self.setup.glider.air_density
         noise = self.rng.normal(0.0, self.setup.config.pressure_noise_pa)
-        return float(0.5 * rho * max(towards, 0.0) ** 2 + noise)
+        return float(self._stagnation(u, facing) + noise)
+
+    def _stagnation(self, u: np.ndarray, facing: float) -> float:
+        """½ρ max(0, −u·n)² [Pa]: the flow u blowing into a sensor whose normal is `facing`."""
+        towards = -(u[0] * math.cos(facing) + u[1] * math.sin(facing))
+        return 0.5 * self.setup.glider.air_density * max(towards, 0.0) ** 2
 
     def close(self) -> None:
         self.relay.close()
@@ -332,7 +334,8 @@ def characterize_ring(
     # the bench fires after the sensors' baselines are set, whatever the flights' fire time
     bench = replace(setup, launch_state=tuple(away), cannon=replace(c, inject_time=0.2))
     e = np.array([math.cos(c.ring.direction), math.sin(c.ring.direction)])
-    sensors = [np.asarray(c.sensor_position, float), c.sensor_position + baseline_m * e]
+    first = np.asarray(c.sensor_position, float)
+    sensors = [first, first + baseline_m * e]
     rho, dt = setup.glider.air_density, 0.01
     core = c.ring.core_radius if c.ring.core_radius is not None else setup.vpm.core_radius
     speeds, offsets, gammas = [], [], []
