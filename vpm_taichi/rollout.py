@@ -249,7 +249,10 @@ class Simulator:
         self.dt = dt
         self.dtype = runtime_dtype()
         self.layout = PlateLayout.build(vpm, glider.chord)
-        self._kinv = inverse_influence(self.layout).astype(self.dtype)
+        kinv = inverse_influence(self.layout)
+        # Columns zero-padded to a LANES multiple, for the kernel's vectorized mat-vec.
+        self._kinv = np.zeros((*kinv.shape[:2], _round_up(kinv.shape[2], LANES)), self.dtype)
+        self._kinv[:, :, : kinv.shape[2]] = kinv
         self._base_wash = shed_washes(self.layout).astype(self.dtype)
         rc = self.layout.core_radius
         params_type, self._kernel = rollout_kernel_for(runtime_fp())
@@ -350,7 +353,6 @@ class Simulator:
         snap_flags = np.zeros((*rec, 1 + n_pairs), np.int32)
         traj = np.zeros((n, steps + 1, NX), ft)
         out = np.zeros((n, steps, K.N_OUT), ft)
-        m = self.vpm.bound_vortices + 2
         self._kernel(
             self._params,
             self._kinv,
@@ -368,8 +370,8 @@ class Simulator:
             out,
             snap,
             snap_flags,
-            np.zeros((n, 5, m), ft),
-            np.zeros((n, 3, _round_up(self.vpm.bound_vortices, LANES)), ft),
+            np.zeros((n, 5, self._kinv.shape[2]), ft),
+            np.zeros((n, 5, _round_up(self.vpm.bound_vortices, LANES)), ft),
             np.zeros((n, 2, slots), ft),
             kinematics is not None,
             self.vpm.wing_model == "vpm",

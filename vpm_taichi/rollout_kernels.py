@@ -75,6 +75,8 @@ CPU_TASK_PAD = 512
 #: Gather loops run to a multiple of this many slots: the slots past the live ones hold Γ = 0,
 #: so the extra pairs add exactly zero while the vectorized loop body covers the whole range.
 LANES = 32
+#: Up to this many sources past a LANES multiple are gathered one by one instead of padded.
+TAIL_ALONE = 4
 INV_2PI = 1.0 / (2.0 * math.pi)
 #: A wake vortex is sub-stepped when its step exceeds this fraction of its distance to the
 #: nearest disturbance vortex; at most this many sub-steps.
@@ -106,6 +108,16 @@ def free_velocity(b, x, z, vort: ti.template(), n):
         ux -= f * dz
         uz += f * dx
     return ti.Vector([ux, uz]) * INV_2PI
+
+
+@ti.func
+def vortex_velocity(b, x, z, vort: ti.template(), j):
+    """Velocity at (x, z) of free vortex j alone (the `free_velocity` pair)."""
+    dx = x - vort[b, 0, j]
+    dz = z - vort[b, 1, j]
+    r2 = dx * dx + dz * dz
+    f = vort[b, 2, j] / ti.sqrt(vort[b, 3, j] + r2 * r2)
+    return ti.Vector([-f * dz, f * dx]) * INV_2PI
 
 
 @ti.func
@@ -212,9 +224,11 @@ def solve_surface(
         for i in range(nb + 2):
             s_sys[b, 4, i] = s_sys[b, 0, i] - s_sys[b, 2, i] * w0 - s_sys[b, 3, i] * w1
     src = 4 if ti.static(convective) else 0
+    # The rows run over the zero-padded LANES-multiple width: a 22-long reduction would run
+    # only in the scalar remainder of the vectorized loop, one add-latency per term.
     for i in range(nb + 2):
         acc = 0.0
-        for j in range(nb + 2):
+        for j in range(kinv.shape[2]):
             acc += kinv[mode, i, j] * s_sys[b, src, j]
         s_sys[b, 1, i] = acc
     return moved
@@ -291,6 +305,20 @@ def lane_padded(n, cap):
 
 
 @ti.func
+def gather_split(n, cap):
+    """(n_vec, n_end): gather [0, n_vec) in the vectorized loop (a LANES multiple, padded with
+    Γ = 0 slots) and [n_vec, n_end) one by one. A few vortices over a LANES multiple (the wake
+    at N_w,max plus this step's shed vortices) are cheaper alone than padded to the next one."""
+    n_vec = lane_padded(n, cap)
+    n_end = n_vec
+    extra = n % LANES
+    if extra != 0 and extra <= TAIL_ALONE:
+        n_vec = n - extra
+        n_end = n
+    return n_vec, n_end
+
+
+@ti.func
 def segments_cross(p1, p2, q1, q2):
     """True when segment p1p2 properly crosses segment q1q2."""
     d1 = cross2(q2 - q1, p1 - q1)
@@ -359,7 +387,7 @@ def _build(fp):
     @ti.kernel
     def rollout_kernel(
         p: Params,
-        kinv: ti.types.ndarray(),  # (3, M, M) inverse influence, [attached, separated, suction]
+        kinv: ti.types.ndarray(),  # (3, M, M') 𝒦⁻¹ [attached, separated, suction], 0-padded
         base_wash: ti.types.ndarray(),  # (2, N_c) n·u of unit LEV/TEV at the fixed offsets
         xg: ti.types.ndarray(),  # (B, 7) glider state, in/out
         gb: ti.types.ndarray(),  # (B, N_b) Γ_B, in/out
@@ -374,8 +402,8 @@ def _build(fp):
         out: ti.types.ndarray(),  # (B, T, 9) per-step outputs, channels OUT_*, out
         snap: ti.types.ndarray(),  # (B, T, 3, P) free vortices after each step (record only)
         snap_flags: ti.types.ndarray(),  # (B, T, 1 + D) wake count, pair flags (record only)
-        s_sys: ti.types.ndarray(),  # (B, 5, M) scratch, rows: see `solve_surface`
-        s_bound: ti.types.ndarray(),  # (B, 3, N_b') scratch: bound vortices x, z, Γ
+        s_sys: ti.types.ndarray(),  # (B, 5, M') scratch (zero past M), rows: see `solve_surface`
+        s_bound: ti.types.ndarray(),  # (B, 5, N_b') scratch: bound vortices x, z, Γ, free u, w
         s_vel: ti.types.ndarray(),  # (B, 2, P) scratch: free vortex velocities
         prescribed: ti.template(),
         vpm_wing: ti.template(),
@@ -458,18 +486,26 @@ def _build(fp):
                                 s_bound[b, 0, i] = rb[0]
                                 s_bound[b, 1, i] = rb[1]
                             n_gather = lane_padded(n_free, n_slots)
-                            # No-through-flow at each collocation point, ṽ = v_free - v_plate.
+                            # One gather over the plate's 2 N_b + 1 points, alternately
+                            # collocation points (no-through-flow, ṽ = v_free - v_plate) and
+                            # bound vortices (kept for the loads: only the vortices shed this
+                            # step are added there, instead of gathering the wake twice).
                             v_le = ti.Vector([0.0, 0.0])
                             v_te = ti.Vector([0.0, 0.0])
-                            for i in range(nb + 1):
-                                r = r_le + (i * p.panel_length) * e_t
+                            for kp in range(2 * nb + 1):
+                                r = r_le + (kp * 0.5 * p.panel_length) * e_t
                                 v = free_velocity(b, r[0], r[1], vort, n_gather)
-                                v -= v_ref + w * ti.Vector([-(r - r_ref)[1], (r - r_ref)[0]])
-                                s_sys[b, 0, i] = -v.dot(n)
-                                if i == 0:
-                                    v_le = v
-                                if i == nb:
-                                    v_te = v
+                                i = kp // 2
+                                if kp % 2 == 1:
+                                    s_bound[b, 3, i] = v[0]
+                                    s_bound[b, 4, i] = v[1]
+                                else:
+                                    v -= v_ref + w * ti.Vector([-(r - r_ref)[1], (r - r_ref)[0]])
+                                    s_sys[b, 0, i] = -v.dot(n)
+                                    if i == 0:
+                                        v_le = v
+                                    if i == nb:
+                                        v_te = v
                             s_sys[b, 0, nb + 1] = -free_total
                             base_lev = r_le + p.lev_s * e_t
                             base_tev = r_le + p.tev_s * e_t
@@ -535,6 +571,7 @@ def _build(fp):
                                 pos_lev = base_lev
                                 pos_tev = base_tev
                             g_lev = s_sys[b, 1, nb]
+                            n_before = n_free
                             # Shed vortices join the wake now: they are part of the flow at time t.
                             if shed != 0:
                                 vort[b, 0, n_free] = pos_lev[0]
@@ -546,7 +583,6 @@ def _build(fp):
                             vort[b, 2, n_free] = s_sys[b, 1, nb + 1]
                             n_free += 1
                             nw = n_free - wake0
-                            n_gather = lane_padded(n_free, n_slots)
                             # Unsteady Bernoulli:
                             # Δp_i = ρ[Γ_i/l_b ṽ·e_t + ∂/∂t Σ_{j≤i}Γ_j + Γ_LEV/Δt].
                             cum = 0.0
@@ -554,7 +590,9 @@ def _build(fp):
                             bound_total = 0.0
                             for i in range(nb):
                                 rb = ti.Vector([s_bound[b, 0, i], s_bound[b, 1, i]])
-                                v = free_velocity(b, rb[0], rb[1], vort, n_gather)
+                                v = ti.Vector([s_bound[b, 3, i], s_bound[b, 4, i]])
+                                for j in range(n_before, n_free):
+                                    v += vortex_velocity(b, rb[0], rb[1], vort, j)
                                 v -= v_ref + w * ti.Vector([-(rb - r_ref)[1], (rb - r_ref)[0]])
                                 g_new = s_sys[b, 1, i]
                                 cum += g_new - gb[b, i]
@@ -578,12 +616,15 @@ def _build(fp):
                             out[b, t, OUT_TOTAL_GAMMA] = total
                             out[b, t, OUT_IMPULSE_X] = imp[0]
                             out[b, t, OUT_IMPULSE_Z] = imp[1]
+                            n_gather, n_tail = gather_split(n_free, n_slots)
                             # Velocities of every free vortex from free and bound vortices at t,
                             # plus a disturbance pair's imposed drift.
                             for i in range(n_free):
                                 x = vort[b, 0, i]
                                 z = vort[b, 1, i]
                                 v = free_velocity(b, x, z, vort, n_gather)
+                                for j in range(n_gather, n_tail):
+                                    v += vortex_velocity(b, x, z, vort, j)
                                 if i >= wake0:
                                     v += bound_velocity(b, x, z, s_bound, p.bound_floor2, False)
                                 else:
