@@ -7,6 +7,7 @@ import subprocess
 import sys
 import sysconfig
 import venv
+import zipfile
 from pathlib import Path
 
 import pytest
@@ -31,6 +32,8 @@ def test_wheel_installs_and_flies_the_shipped_mission_from_any_folder(tmp_path):
     )
     wheels = list(tmp_path.glob("vpm-*.whl"))
     assert built.returncode == 0 and wheels, built.stderr[-2000:]
+    with zipfile.ZipFile(wheels[0]) as whl:  # the fast pair helper and its source
+        assert {"vpm_taichi/pair_kernel.bc", "vpm_taichi/pair_kernel.ll"} <= set(whl.namelist())
     env_dir = tmp_path / "fresh"
     venv.create(env_dir, with_pip=False)
     py = env_dir / "bin" / "python"
