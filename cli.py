@@ -43,6 +43,11 @@ class ArchChoice(str, Enum):
     auto = "auto"
 
 
+class PairChoice(str, Enum):
+    fast = "fast"
+    exact = "exact"
+
+
 class PrecisionChoice(str, Enum):
     f32 = "f32"
     f64 = "f64"
@@ -225,6 +230,10 @@ def bench(
     batches: Annotated[
         str, typer.Option(help="Comma-separated batch sizes (default: the paper's table).")
     ] = "1,128,256,512,1024",
+    pair_kernel: Annotated[
+        PairChoice | None,
+        typer.Option(help="Free-vortex pair in f32 (default: the mission's model.pair_kernel)."),
+    ] = None,
     json_path: Annotated[Path | None, typer.Option("--json", help="Write the results.")] = None,
 ) -> None:
     """Time batched f32 rollouts against the paper's table and the NumPy reference."""
@@ -236,6 +245,7 @@ def bench(
         steps=steps,
         repeats=repeats,
         batches=batches,
+        pair_kernel=None if pair_kernel is None else pair_kernel.value,
         echo=typer.echo,
     )
     typer.echo(result.summary())

@@ -34,6 +34,15 @@ def test_bench_command_writes_rows_and_the_numpy_baseline(tmp_path):
     assert data["rows"][0]["numpy_ms"] > 0 and data["rows"][0]["speedup"] > 0
     assert data["rows"][1]["numpy_ms"] is None
     assert data["pair_ceiling_per_s"] > data["rows"][1]["pairs_per_s"] > 0
+    assert data["settings"]["pair_kernel"] == "fast"  # the mission's, f32 on the CPU
+
+
+def test_bench_takes_the_exact_pair_when_told(tmp_path):
+    out = tmp_path / "bench.json"
+    args = ["bench", "--batches", "2", "--repeats", "1", "--steps", "5", "--json", str(out)]
+    res = CliRunner().invoke(app, [*args, "--pair-kernel", "exact"])
+    assert res.exit_code == 0, res.stderr
+    assert json.loads(out.read_text())["settings"]["pair_kernel"] == "exact"
 
 
 def test_bench_rejects_bad_batches():

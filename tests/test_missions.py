@@ -46,6 +46,7 @@ def test_mission_is_found_in_the_missions_folder_from_elsewhere(tmp_path, monkey
         ({"simulation": {"dt": -0.01}}, "simulation.dt:"),
         ({"model": {"bound_vortices": 1}}, "model.bound_vortices:"),
         ({"model": {"merge_rule": "fancy"}}, "model.merge_rule:"),
+        ({"model": {"pair_kernel": "quick"}}, "model.pair_kernel:"),
         ({"simulation": {"initial_state": [0, 0]}}, "simulation.initial_state"),
         ([1, 2], "expected a mapping"),
     ],

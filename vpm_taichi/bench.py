@@ -87,12 +87,21 @@ def pair_evaluations(shed: np.ndarray, sim: Simulator, wake0: np.ndarray) -> int
     return total
 
 
-def pair_ceiling(batch: int = 256, sources: int = 64, steps: int = 80, repeats: int = 5) -> float:
-    """Pairs/s of the bare regularized gather (`bench_kernels.pair_gather`), median."""
-    from .bench_kernels import pair_gather
+def pair_ceiling(
+    batch: int = 256,
+    sources: int = 64,
+    steps: int = 80,
+    repeats: int = 5,
+    pair_kernel: str = "exact",
+) -> float:
+    """Pairs/s of the bare regularized gather (`bench_kernels.pair_gather_for`), median, with
+    the `pair_kernel` pair where it applies (`pair_kernel.resolve`)."""
+    from .bench_kernels import pair_gather_for
+    from .pair_kernel import resolve
     from .rollout_kernels import CPU_TASK_PAD
-    from .runtime import runtime_dtype, runtime_is_cpu
+    from .runtime import runtime_dtype, runtime_fp, runtime_is_cpu
 
+    pair_gather = pair_gather_for(resolve(pair_kernel, runtime_fp()))
     rng = np.random.default_rng(0)
     vort = rng.normal(size=(batch, 4, sources)).astype(runtime_dtype())
     vort[:, 3] = 1e-8

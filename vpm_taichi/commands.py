@@ -298,10 +298,12 @@ def bench(
     steps: int = 80,
     repeats: int = 7,
     batches: str = "1,128,256,512,1024",
+    pair_kernel: str | None = None,
     echo: Callable[[str], None] = _echo_nothing,
 ) -> BenchReport:
     """Time batched f32 rollouts against the paper's table and the NumPy reference; the
-    header and each row go to `echo` as they are measured, the rest is the summary."""
+    header and each row go to `echo` as they are measured, the rest is the summary.
+    `pair_kernel` ("fast" | "exact") replaces the mission's `model.pair_kernel`."""
     try:
         sizes = [int(b) for b in batches.split(",")]
     except ValueError:
@@ -310,7 +312,10 @@ def bench(
         ) from None
     if not sizes or min(sizes) < 1 or max(sizes) > 65536:
         raise CommandError(f"--batches: sizes must be in [1, 65536], got {batches!r}")
-    m = load(mission, {"model.max_wake_particles": 60, "simulation.precision": "f32"})
+    overrides: dict[str, object] = {"model.max_wake_particles": 60, "simulation.precision": "f32"}
+    if pair_kernel is not None:
+        overrides["model.pair_kernel"] = pair_kernel
+    m = load(mission, overrides)
     from . import runtime
 
     runtime.init(arch, "f32", threads, offline_cache=False)  # measure a real JIT compile
@@ -334,6 +339,7 @@ def bench(
         "decay_rate": vpm.decay_rate,
         "merge_rule": vpm.merge_rule,
         "disturbance_pairs": vpm.max_disturbance_pairs,
+        "pair_kernel": sim.pair_kernel,
     }
     result = B.BenchResult(
         machine=B.machine_description(),
@@ -361,7 +367,7 @@ def bench(
         )
 
     result.rows = B.run(sim, x0, base, sizes, repeats, progress=show)
-    result.pair_ceiling_per_s = B.pair_ceiling()
+    result.pair_ceiling_per_s = B.pair_ceiling(pair_kernel=sim.pair_kernel)
     floor = {r.batch: r.pairs_per_s * r.ms_median / result.pair_ceiling_per_s for r in result.rows}
     lines = [
         f"pair-loop ceiling (bare regularized gather, B=256, 64 sources): "

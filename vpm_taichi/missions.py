@@ -111,6 +111,7 @@ class ModelSection(_Strict):
     merge_rule: Literal["weighted", "mean"] = _VPM.merge_rule
     ref_chord_fraction: Annotated[float, Field(ge=0, le=1)] = _VPM.ref_chord_fraction
     max_disturbance_pairs: Annotated[int, Field(ge=1, le=16)] = _VPM.max_disturbance_pairs
+    pair_kernel: Literal["fast", "exact"] = _VPM.pair_kernel
 
     def params(self) -> VPMParams:
         return replace(
@@ -129,6 +130,7 @@ class ModelSection(_Strict):
             ref_chord_fraction=self.ref_chord_fraction,
             max_disturbance_pairs=self.max_disturbance_pairs,
             wing_model=self.wing,
+            pair_kernel=self.pair_kernel,
         )
 
 

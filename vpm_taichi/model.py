@@ -77,6 +77,9 @@ class VPMParams:
     ref_chord_fraction: float = 0.25  # wing reference point x_w, as a fraction of c from the LE
     max_disturbance_pairs: int = 2  # slots for injected counter-rotating pairs
     wing_model: Literal["vpm", "flat_plate"] = "vpm"
+    # Free-vortex pairs Γ/√(r_c⁴ + r⁴) in f32 on the CPU: "fast" (rsqrt estimate + Newton
+    # step, ≤ 4.5e-7 relative) or "exact"; f64 and GPUs always exact (`pair_kernel.py`).
+    pair_kernel: Literal["fast", "exact"] = "fast"
 
     @property
     def wake_capacity(self) -> int:

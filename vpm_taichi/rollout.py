@@ -24,6 +24,7 @@ from .model import (
     ring_pair,
     shed_washes,
 )
+from .pair_kernel import resolve as resolve_pair
 from .rollout_kernels import LANES, rollout_kernel_for
 from .runtime import runtime_dtype, runtime_fp, runtime_is_cpu
 
@@ -238,7 +239,8 @@ class RolloutResult:
 class Simulator:
     """Glider + VPM rollouts for fixed settings (Δt, glider, model, precision).
 
-    The precision is the Taichi runtime's default_fp (see `runtime.init`).
+    The precision is the Taichi runtime's default_fp (see `runtime.init`); the free-vortex
+    pair is `vpm.pair_kernel` where it applies (`pair_kernel`).
     """
 
     def __init__(self, glider: GliderParams, vpm: VPMParams, dt: float) -> None:
@@ -255,7 +257,10 @@ class Simulator:
         self._kinv[:, :, : kinv.shape[2]] = kinv
         self._base_wash = shed_washes(self.layout).astype(self.dtype)
         rc = self.layout.core_radius
-        params_type, self._kernel = rollout_kernel_for(runtime_fp())
+        #: The free-vortex pair this simulator's kernel uses, "fast" or "exact" (the mission's
+        #: choice where it applies: f32 on the x64 CPU; see `pair_kernel.resolve`).
+        self.pair_kernel = resolve_pair(vpm.pair_kernel, runtime_fp())
+        params_type, self._kernel = rollout_kernel_for(runtime_fp(), self.pair_kernel)
         self._task_pad = K.CPU_TASK_PAD if runtime_is_cpu() else 1
         self._params = params_type(
             dt=dt,

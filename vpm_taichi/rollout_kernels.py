@@ -67,6 +67,8 @@ from .glider import (
 )
 from .glider import wing_kinematics as _wing_kinematics
 from .model import ATTACHED, SEPARATED, SUCTION
+from .pair_kernel import PairKernel, pair_func
+from .pair_kernel import resolve as resolve_pair
 
 #: On the CPU Taichi cuts a parallel loop into tasks of at least 512 iterations, so
 #: `for b in range(B)` with B ≤ 512 would run on one thread: pad the loop so each task holds
@@ -93,21 +95,38 @@ OUT_BOUND_GAMMA, OUT_TOTAL_GAMMA, OUT_IMPULSE_X, OUT_IMPULSE_Z = range(5, 9)
 N_OUT = 9
 
 
-@ti.func
-def free_velocity(b, x, z, vort: ti.template(), n):
-    """Velocity at (x, z) of free vortices [0, n), regularized: Γ ẑ×d / (2π √(r_c⁴ + r⁴)).
+def free_velocity_for(pair_kernel: PairKernel = "exact"):
+    """`free_velocity` with a resolved pair kind (`pair_kernel.resolve`): "fast", the pairs'
+    Γ/√(r_c⁴ + r⁴) by the f32 bitcode helper, or "exact" (the same code as ever: f64 stays
+    bit for bit what the NumPy cross-check measured)."""
+    fast = pair_kernel == "fast"
+    pair = pair_func(pair_kernel)
 
-    vort: (B, 4, P) rows x, z, Γ, r_c⁴."""
-    ux = 0.0
-    uz = 0.0
-    for j in range(n):
-        dx = x - vort[b, 0, j]
-        dz = z - vort[b, 1, j]
-        r2 = dx * dx + dz * dz
-        f = vort[b, 2, j] / ti.sqrt(vort[b, 3, j] + r2 * r2)
-        ux -= f * dz
-        uz += f * dx
-    return ti.Vector([ux, uz]) * INV_2PI
+    @ti.func
+    def free_velocity(b, x, z, vort: ti.template(), n):
+        """Velocity at (x, z) of free vortices [0, n), regularized: Γ ẑ×d / (2π √(r_c⁴ + r⁴)).
+
+        vort: (B, 4, P) rows x, z, Γ, r_c⁴."""
+        ux = 0.0
+        uz = 0.0
+        for j in range(n):
+            dx = x - vort[b, 0, j]
+            dz = z - vort[b, 1, j]
+            r2 = dx * dx + dz * dz
+            f = 0.0
+            if ti.static(fast):
+                f = pair(vort[b, 2, j], vort[b, 3, j] + r2 * r2)
+            else:
+                f = vort[b, 2, j] / ti.sqrt(vort[b, 3, j] + r2 * r2)
+            ux -= f * dz
+            uz += f * dx
+        return ti.Vector([ux, uz]) * INV_2PI
+
+    return free_velocity
+
+
+#: The exact one (`rollout_kernel_for` builds the kernel with the pair it is asked for).
+free_velocity = free_velocity_for("exact")
 
 
 @ti.func
@@ -333,17 +352,21 @@ def wrap_angle(a):
     return a - 2.0 * math.pi * ti.floor((a + math.pi) / (2.0 * math.pi))
 
 
-def rollout_kernel_for(fp) -> tuple:
-    """The (Params struct, kernel) for Taichi float type `fp` (ti.f32 or ti.f64).
+def rollout_kernel_for(fp, pair_kernel: PairKernel = "exact") -> tuple:
+    """The (Params struct, kernel) for Taichi float type `fp` (ti.f32 or ti.f64), its
+    free-vortex pairs evaluated by `pair_kernel` where it applies (`pair_kernel.resolve`:
+    "fast" is the f32 bitcode helper on the x64 CPU, exact elsewhere).
 
     Struct field types bind when the struct is made, so it is built per precision, after
     `ti.init`, rather than at import.
     """
-    return _build(fp)
+    return _build(fp, resolve_pair(pair_kernel, fp))
 
 
 @functools.cache
-def _build(fp):
+def _build(fp, pair_kernel):
+    # The kernel body's `free_velocity` is this build's, with the resolved pair.
+    free_velocity = free_velocity_for(pair_kernel)
     Params = ti.types.struct(
         dt=fp,
         mass=fp,

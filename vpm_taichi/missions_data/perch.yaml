@@ -31,6 +31,7 @@ model:
   merge_rule: weighted      # weighted (|Γ| centroid) | mean (paper)
   ref_chord_fraction: 0.25  # wing reference point x_w from the LE
   max_disturbance_pairs: 2
+  pair_kernel: fast         # fast (f32 CPU: rsqrt + Newton, 4.5e-7) | exact; f64 always exact
 simulation:
   dt: 0.01
   steps: 77
