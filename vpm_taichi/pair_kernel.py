@@ -30,7 +30,13 @@ When. Only float32 on the x64 CPU backend: `resolve("fast", fp)` is "exact" for 
 have their own fast reciprocal square root, and Taichi links bitcode for x64 and CUDA only).
 `VPMParams.pair_kernel` (mission `model.pair_kernel`) chooses; "exact" forces the exact pair.
 
-Measured (`vpm bench`, README "Runtime"): interleaved A/B on this 2-core machine.
+Measured (README "Performance"; interleaved A/B on this shared 2-core VM): it pays where a
+gather is long. Per CPU-second, the ceiling kernel's gather of N sources per target: N = 1024
+3.3–3.8 G pairs against 2.4–2.6 exact (1.4×), N = 256 3.5 against 2.5, N = 64 (the ceiling
+row) 2.5 against 2.5. The rollout's gathers run over ≤ 96 slots, where the per-target work
+(horizontal sums, tails) outweighs the divider the exact pair waits on: B = 256 and 1024
+rollouts gain 1–4%, within this machine's noise. The instances-in-lanes layout (issue 12)
+gathers long; this is its building block.
 
 Build. `python -m vpm_taichi.pair_kernel --build` reassembles the .bc from the .ll with LLVM
 14's llvm-as (`--check` only compares). Taichi's offline cache keys a kernel by the helper's
