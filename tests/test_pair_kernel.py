@@ -95,6 +95,13 @@ def _rollout(kind: str, xb: np.ndarray, u: np.ndarray):
     return sim.rollout(sim.initial_state(xb), u)
 
 
+def test_gpu_and_arm_archs_take_the_exact_pair(monkeypatch):
+    for arch in (ti.cuda, ti.vulkan, ti.arm64):
+        cfg = type("Cfg", (), {"arch": arch})()
+        monkeypatch.setattr(ti.lang.impl, "current_cfg", lambda cfg=cfg: cfg)
+        assert pair_kernel.resolve("fast", ti.f32) == "exact"
+
+
 def test_float64_always_takes_the_exact_pair():
     assert pair_kernel.resolve("fast", ti.f64) == "exact"
     assert rollout_kernel_for(ti.f64, "fast") is rollout_kernel_for(ti.f64, "exact")
