@@ -48,3 +48,14 @@ def test_bench_takes_the_exact_pair_when_told(tmp_path):
 def test_bench_rejects_bad_batches():
     res = CliRunner().invoke(app, ["bench", "--batches", "1,x"])
     assert res.exit_code == 2 and "--batches" in res.stderr
+
+
+def test_bench_rows_carry_the_cpu_time_of_the_run(tmp_path):
+    """On one thread a rollout is all computation: its CPU time is its wall time (the
+    process clock charges what ran, and only that), within the clocks' granularity."""
+    out = tmp_path / "bench.json"
+    args = ["bench", "--batches", "8", "--repeats", "3", "--steps", "40", "--threads", "1"]
+    res = CliRunner().invoke(app, [*args, "--json", str(out)])
+    assert res.exit_code == 0, res.stderr
+    row = json.loads(out.read_text())["rows"][0]
+    assert 0.5 * row["ms_min"] < row["cpu_ms_min"] < 1.5 * row["ms_median"] + 1.0, row

@@ -29,6 +29,7 @@ class BenchRow:
     batch: int
     ms_median: float
     ms_min: float
+    cpu_ms_min: float  # CPU time of the process (all threads), least over the repeats
     model_steps_per_s: float
     pairs_per_s: float
     paper_ms: float | None
@@ -141,12 +142,19 @@ def replan_cycle(planner, base: BatchState, mean: np.ndarray, repeats: int = 5) 
 
 
 def _time(fn, repeats: int) -> list[float]:
-    out = []
+    return _time_both(fn, repeats)[0]
+
+
+def _time_both(fn, repeats: int) -> tuple[list[float], list[float]]:
+    """Wall and process CPU seconds of each repeat. On a VM whose neighbours take cores,
+    the wall time wanders (±40% here) while CPU time charges only what ran."""
+    wall, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        out.append(time.perf_counter() - t0)
-    return out
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return wall, cpu
 
 
 def run(
@@ -165,12 +173,13 @@ def run(
         init: BatchState = sim.initial_state(xb)
         res = sim.rollout(init.copy(), u)  # warm-up, and the shedding pattern for the count
         pairs = pair_evaluations(res.shed, sim, init.wake_count)
-        ts = _time(lambda: sim.rollout(init.copy(), u), repeats)  # noqa: B023
+        ts, cpu = _time_both(lambda: sim.rollout(init.copy(), u), repeats)  # noqa: B023
         med = statistics.median(ts)
         row = BenchRow(
             batch=b,
             ms_median=med * 1e3,
             ms_min=min(ts) * 1e3,
+            cpu_ms_min=min(cpu) * 1e3,
             model_steps_per_s=b * u.shape[1] / med,
             pairs_per_s=pairs / med,
             paper_ms=PAPER_MS.get(b),

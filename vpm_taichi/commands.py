@@ -353,8 +353,8 @@ def bench(
     echo("model: " + ", ".join(f"{k}={v}" for k, v in settings.items()))
     echo(f"first call (JIT compile, no offline cache): {first_call:.2f} s")
     echo(
-        f"{'B':>5} {'ms (median)':>12} {'ms (min)':>9} {'paper ms':>9} {'steps/s':>10}"
-        f" {'pairs/s':>9} {'numpy ms':>9} {'speed-up':>8}"
+        f"{'B':>5} {'ms (median)':>12} {'ms (min)':>9} {'CPU ms':>9} {'paper ms':>9}"
+        f" {'steps/s':>10} {'pairs/s':>9} {'numpy ms':>9} {'speed-up':>8}"
     )
 
     def show(r: B.BenchRow) -> None:
@@ -362,7 +362,7 @@ def bench(
         npy = f"{r.numpy_ms:.0f}" if r.numpy_ms is not None else "-"
         sp = f"{r.speedup:.0f}x" if r.speedup is not None else "-"
         echo(
-            f"{r.batch:>5} {r.ms_median:>12.2f} {r.ms_min:>9.2f} {paper:>9} "
+            f"{r.batch:>5} {r.ms_median:>12.2f} {r.ms_min:>9.2f} {r.cpu_ms_min:>9.2f} {paper:>9} "
             f"{r.model_steps_per_s:>10.3g} {r.pairs_per_s:>9.3g} {npy:>9} {sp:>8}"
         )
 
