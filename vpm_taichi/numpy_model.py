@@ -273,13 +273,14 @@ def _step(sim: Simulator, state: BatchState, h: float, decay, lesp: float, wake_
     f_w, m_w, shed = np.zeros((n, 2)), np.zeros(n), np.zeros(n, bool)
 
     if vpm.wing_model == "vpm":
+        # The kernel's stages (`rollout_kernels`), by name. decay_wake:
         vort[:, 2, w0:] *= decay
         free_total = vort[:, 2].sum(1)
-        # No-through-flow at the collocation points plus Kelvin.
+        # plate_velocities: no-through-flow at the collocation points plus Kelvin.
         rc = on_plate(r_le, e_t, lay.collocation)
         v = free_velocity(rc, vort) - plate_velocity(rc, r_ref, v_ref, w)
         rhs = np.concatenate([-(v * normal[:, None]).sum(-1), -free_total[:, None]], 1)
-        # Shed positions along the chord's extension: fixed, or a fraction of the flow's
+        # shed_positions: along the chord's extension, fixed, or a fraction of the flow's
         # travel past the edge over the step.
         base_lev = r_le + lay.lev * e_t
         base_tev = r_le + lay.tev * e_t
@@ -295,6 +296,7 @@ def _step(sim: Simulator, state: BatchState, h: float, decay, lesp: float, wake_
         rb = on_plate(r_le, e_t, lay.bound)
         k_sys = surface_system(rc, rb, pos_lev, pos_tev, normal, core4)
         k_base = surface_system(rc, rb, base_lev, base_tev, normal, core4)
+        # solve:
         no_lev = np.full(n, nb)  # row 0 → Γ_LEV = 0
         if vpm.lev_criterion == "alpha":
             shed = np.abs(alpha) > vpm.alpha_crit
@@ -323,7 +325,7 @@ def _step(sim: Simulator, state: BatchState, h: float, decay, lesp: float, wake_
             vort[sel, 1, w0 + nw[sel]] = pos[:, 1]
             vort[sel, 2, w0 + nw[sel]] = g_shed[sel]
             nw[sel] += 1
-        # Unsteady Bernoulli loads at the bound vortices.
+        # bernoulli_loads: unsteady Bernoulli at the bound vortices.
         v = free_velocity(rb, vort) - plate_velocity(rb, r_ref, v_ref, w)
         vt = (v * e_t[:, None]).sum(-1)
         g_new = gam_s[:, :nb]
@@ -338,8 +340,8 @@ def _step(sim: Simulator, state: BatchState, h: float, decay, lesp: float, wake_
         imp_b = (g_new[..., None] * np.stack([rb[..., 1], -rb[..., 0]], -1)).sum(1)
         imp_f = (vort[:, 2, :, None] * np.stack([vort[:, 1], -vort[:, 0]], -1)).sum(1)
         out["impulse"] = imp_b + imp_f
-        # Velocities of the free vortices (plus a pair's drift), the cut and fade of the
-        # disturbance pairs, then convection.
+        # vortex_velocities (plus a pair's drift), cut_pairs (the cut and fade of the
+        # disturbance pairs), then convect.
         pts = np.moveaxis(vort[:, :2], 1, 2)
         vel = free_velocity(pts, vort) + bound_velocity(
             pts, rb, g_new, vort[:, 3], lay.core_radius**2, slot < w0
@@ -398,7 +400,8 @@ def _step(sim: Simulator, state: BatchState, h: float, decay, lesp: float, wake_
                     pos = np.where(on[..., None], pos + hs[..., None] * (v_rest + v2), pos)
                 new_pts = np.where(sub[..., None], pos, new_pts)
         vort[:, :2] = np.moveaxis(new_pts, 2, 1)
-        # Merge the two oldest wake vortices while over N_w,max (plus the encounter reserve).
+        # merge_oldest: the two oldest wake vortices while over N_w,max (plus the encounter
+        # reserve).
         while (over := nw > wake_limit).any():
             m = rows[over]
             g0, g1 = vort[m, 2, w0], vort[m, 2, w0 + 1]

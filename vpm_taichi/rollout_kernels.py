@@ -14,11 +14,14 @@ vectorizes. Floats follow the runtime's default_fp (f32 to plan, f64 to validate
 instance runs serially on one thread; the outer loop is padded so that every Taichi task holds
 exactly one instance.
 
-One step, in order (the state after it satisfies Kelvin exactly):
-decay wake → place the shed vortices → no-through-flow + Kelvin solve → shed LEV/TEV into the
-wake → unsteady-Bernoulli loads → velocities of all free vortices (free + bound + drift) →
-cut and fade disturbance pairs that cross the chord → convect (Euler; sub-stepped near a
-disturbance vortex) → merge the two oldest wake vortices → glider step.
+One step, in order (the state after it satisfies Kelvin exactly), each a `@ti.func` stage:
+decay the wake (`decay_wake`) → the plate's wake gather (`plate_velocities`) → place the shed
+vortices (`shed_positions`) → no-through-flow + Kelvin solve (`solve`) → shed LEV/TEV into the
+wake → unsteady-Bernoulli loads (`bernoulli_loads`) → velocities of all free vortices (free +
+bound + drift, `vortex_velocities`) → cut and fade disturbance pairs that cross the chord
+(`cut_pairs`) → convect (Euler; sub-stepped near a disturbance vortex, `convect`) → merge
+the two oldest wake vortices (`merge_oldest`) → glider step (`glider.glider_step`). Each is
+called once: a second inlined copy of a stage slows the whole step.
 
 Shed positions (`convective_shed`): the vortex shed in a step stands for the sheet that left
 the edge during it, as long as the flow's travel past the edge, Δt·ṽ_edge (ṽ = free-vortex
@@ -352,6 +355,283 @@ def wrap_angle(a):
     return a - 2.0 * math.pi * ti.floor((a + math.pi) / (2.0 * math.pi))
 
 
+@ti.func
+def decay_wake(b, vort: ti.template(), wake0, n_free, decay):
+    """Stage decay: the wake's Γ times e^(-γΔt); returns ΣΓ of the free vortices."""
+    free_total = 0.0
+    for j in range(n_free):
+        if j >= wake0:
+            vort[b, 2, j] = vort[b, 2, j] * decay
+        free_total += vort[b, 2, j]
+    return free_total
+
+
+@ti.func
+def place_bound(b, s_bound: ti.template(), r_le, e_t, p):
+    """The bound vortices at the panels' centres (s_bound rows 0-1)."""
+    nb = p.n_bound
+    for i in range(nb):
+        rb = r_le + ((i + 0.5) * p.panel_length) * e_t
+        s_bound[b, 0, i] = rb[0]
+        s_bound[b, 1, i] = rb[1]
+
+
+@ti.func
+def shed_positions(r_le, e_t, n, v_le, v_te, h, p):
+    """Stage shed (the convective rule): the LEV and TEV at `shed_fraction` of the flow's
+    travel past the edge in the step (module docstring)."""
+    frac_dt = p.shed_fraction * h
+    tev_s = p.chord + clamp(frac_dt * v_te.norm(), p.shed_floor, p.shed_cap)
+    # The LEV leaves along the flow past the LE (the shear layer over
+    # the suction side), turned off the chord to at least the angle
+    # asin(lev_clearance): a vortex lying over the plate near it would
+    # mimic the bound vortices below and make the system singular.
+    lev_d = clamp(frac_dt * v_le.norm(), p.shed_floor, p.shed_cap)
+    dirv = v_le / ti.max(v_le.norm(), 1e-12)
+    h_n = dirv.dot(n)
+    if ti.abs(h_n) < p.lev_clearance:
+        side = 1.0 if h_n >= 0 else -1.0
+        tang = dirv - h_n * n
+        tang = tang / ti.max(tang.norm(), 1e-12)
+        cos_min = ti.sqrt(1.0 - p.lev_clearance**2)
+        dirv = cos_min * tang + side * p.lev_clearance * n
+    off = lev_d * dirv
+    pos_lev = r_le + off
+    pos_tev = r_le + tev_s * e_t
+    return pos_lev, pos_tev
+
+
+@ti.func
+def solve(
+    b,
+    alpha,
+    v_ref,
+    kinv: ti.template(),
+    base_wash: ti.template(),
+    s_sys: ti.template(),
+    r_le,
+    e_t,
+    n,
+    pos_lev,
+    pos_tev,
+    p,
+    convective: ti.template(),
+    suction_lev: ti.template(),
+):
+    """Stage solve: the shedding mode and Γ of the surface unknowns (s_sys row 1). Returns
+    (shed, moved): whether an LEV is shed, and whether the moved shed positions were kept."""
+    shed = 0
+    mode = ATTACHED
+    if ti.static(not suction_lev):
+        if ti.abs(alpha) > p.alpha_crit:
+            shed = 1
+            mode = SEPARATED
+    moved = 0
+    # One call site (a second inlined copy slows the whole step): the
+    # attached solve, then, with the LE suction over its critical value,
+    # the solve that sheds the LEV holding it there.
+    for attempt in range(2):
+        moved = solve_surface(
+            b,
+            mode,
+            kinv,
+            base_wash,
+            s_sys,
+            r_le,
+            e_t,
+            n,
+            pos_lev,
+            pos_tev,
+            p,
+            convective,
+        )
+        again = 0
+        if ti.static(suction_lev):
+            g1 = s_sys[b, 1, 0]
+            g_crit = p.lesp_crit * v_ref.norm() * p.panel_length
+            if attempt == 0 and ti.abs(g1) > g_crit:
+                again = 1
+                shed = 1
+                mode = SUCTION
+                s_sys[b, 0, 0] = g_crit if g1 > 0 else -g_crit
+        if again == 0:
+            break
+    return shed, moved
+
+
+@ti.func
+def bernoulli_loads(
+    b,
+    vort: ti.template(),
+    s_bound: ti.template(),
+    s_sys: ti.template(),
+    gb: ti.template(),
+    n_before,
+    n_free,
+    r_ref,
+    v_ref,
+    w,
+    e_t,
+    n,
+    g_lev,
+    h,
+    p,
+):
+    """Stage loads, unsteady Bernoulli on each panel,
+    Δp_i = ρ[Γ_i/l_b ṽ·e_t + ∂/∂t Σ_{j≤i}Γ_j + Γ_LEV/Δt]; updates Γ_B (gb, s_bound row 2).
+    Returns the wing force, its moment (nose-up positive), ΣΓ_B and the bound impulse."""
+    nb = p.n_bound
+    f_w = ti.Vector([0.0, 0.0])
+    m_w = 0.0
+    cum = 0.0
+    imp = ti.Vector([0.0, 0.0])
+    bound_total = 0.0
+    for i in range(nb):
+        rb = ti.Vector([s_bound[b, 0, i], s_bound[b, 1, i]])
+        v = ti.Vector([s_bound[b, 3, i], s_bound[b, 4, i]])
+        for j in range(n_before, n_free):
+            v += vortex_velocity(b, rb[0], rb[1], vort, j)
+        v -= v_ref + w * ti.Vector([-(rb - r_ref)[1], (rb - r_ref)[0]])
+        g_new = s_sys[b, 1, i]
+        cum += g_new - gb[b, i]
+        dp = p.air_density * (g_new / p.panel_length * v.dot(e_t) + (cum + g_lev) / h)
+        f = p.panel_length * p.span * dp
+        f_w += f * n
+        m_w -= f * ((i + 0.5) * p.panel_length - p.ref_s)  # nose-up positive
+        gb[b, i] = g_new
+        s_bound[b, 2, i] = g_new
+        bound_total += g_new
+        imp += g_new * ti.Vector([rb[1], -rb[0]])
+    return f_w, m_w, bound_total, imp
+
+
+@ti.func
+def cut_pairs(
+    b,
+    vort: ti.template(),
+    s_vel: ti.template(),
+    dact: ti.template(),
+    pairs: ti.template(),
+    r_le,
+    e_t,
+    n,
+    h,
+    p,
+):
+    """Stage cut: a pair crossing the offset chord is cut and fades out; returns the live
+    pairs."""
+    n_pairs = dact.shape[1]
+    # A pair is cut when it, or its midpoint's path, crosses the offset
+    # chord;
+    # a cut pair fades out linearly over its fade time (0: removed at once).
+    q1 = r_le - p.cut_offset * n
+    q2 = q1 + p.chord * e_t
+    live_pairs = 0
+    for q in range(n_pairs):
+        if dact[b, q] != 0:
+            i0 = 2 * q
+            i1 = 2 * q + 1
+            a_old = ti.Vector([vort[b, 0, i0], vort[b, 1, i0]])
+            b_old = ti.Vector([vort[b, 0, i1], vort[b, 1, i1]])
+            a_new = a_old + h * ti.Vector([s_vel[b, 0, i0], s_vel[b, 1, i0]])
+            b_new = b_old + h * ti.Vector([s_vel[b, 0, i1], s_vel[b, 1, i1]])
+            mid_old = 0.5 * (a_old + b_old)
+            mid_new = 0.5 * (a_new + b_new)
+            age = pairs[b, q, PAIR_AGE]
+            if age >= 0.0:
+                age += h
+            elif pairs[b, q, PAIR_FADE] >= 0.0 and (
+                segments_cross(a_new, b_new, q1, q2) or segments_cross(mid_old, mid_new, q1, q2)
+            ):
+                # Aged from when the midpoint crossed the chord line within
+                # the step, so the fade does not start on the step grid.
+                h_old = (mid_old - q1).dot(n)
+                h_new = (mid_new - q1).dot(n)
+                lam = 1.0
+                if h_old != h_new:
+                    lam = clamp(h_old / (h_old - h_new), 0.0, 1.0)
+                age = (1.0 - lam) * h
+            pairs[b, q, PAIR_AGE] = age
+            if age >= 0.0:
+                fade = pairs[b, q, PAIR_FADE]
+                left = 0.0
+                if fade > 0.0:
+                    left = ti.max(0.0, 1.0 - age / fade)
+                g_left = left * pairs[b, q, PAIR_GAMMA]
+                vort[b, 2, i0] = g_left
+                vort[b, 2, i1] = -g_left
+                if left <= 0.0:
+                    dact[b, q] = 0
+            if dact[b, q] != 0:
+                live_pairs += 1
+        elif pairs[b, q, PAIR_AGE] >= 0.0:
+            # Removed: aged on, for the sub-steps after the encounter.
+            pairs[b, q, PAIR_AGE] += h
+    return live_pairs
+
+
+@ti.func
+def convect(b, vort: ti.template(), s_vel: ti.template(), wake0, n_free, live_pairs, h):
+    """Stage convect: Euler; a wake vortex near a disturbance vortex in sub-steps."""
+    # Wake first (it reads the disturbance vortices' start positions).
+    for i in range(wake0, n_free):
+        x = vort[b, 0, i]
+        z = vort[b, 1, i]
+        vx = s_vel[b, 0, i]
+        vz = s_vel[b, 1, i]
+        n_wsub = 1
+        v_dist = ti.Vector([0.0, 0.0])
+        if live_pairs > 0:
+            v_dist, near2 = disturbance_velocity(b, x, z, vort, s_vel, wake0, 0.0)
+            step2 = v_dist.norm_sqr() * h * h
+            ratio = ti.sqrt(step2 / near2) / SUBSTEP_FRACTION
+            n_wsub = ti.min(ti.cast(ti.ceil(ratio), ti.i32), MAX_SUBSTEPS)
+        if n_wsub > 1:
+            v_rest = ti.Vector([vx, vz]) - v_dist
+            hs = h / n_wsub
+            pos = ti.Vector([x, z])
+            for ks in range(n_wsub):
+                v1, _ = disturbance_velocity(b, pos[0], pos[1], vort, s_vel, wake0, ks * hs)
+                mid = pos + 0.5 * hs * (v_rest + v1)
+                v2, _ = disturbance_velocity(b, mid[0], mid[1], vort, s_vel, wake0, (ks + 0.5) * hs)
+                pos += hs * (v_rest + v2)
+            vort[b, 0, i] = pos[0]
+            vort[b, 1, i] = pos[1]
+        else:
+            vort[b, 0, i] = x + vx * h
+            vort[b, 1, i] = z + vz * h
+    for i in range(ti.min(wake0, n_free)):
+        vort[b, 0, i] = vort[b, 0, i] + s_vel[b, 0, i] * h
+        vort[b, 1, i] = vort[b, 1, i] + s_vel[b, 1, i] * h
+
+
+@ti.func
+def merge_oldest(b, vort: ti.template(), wake0, nw, wake_limit, weighted: ti.template()):
+    """Stage merge: the two oldest wake vortices while over the limit; returns N_w."""
+    # Merge the two oldest wake vortices while over N_w,max (the oldest
+    # slot accumulates); the vacated last slot gets Γ = 0.
+    while nw > wake_limit:
+        j0 = wake0
+        g0 = vort[b, 2, j0]
+        g1 = vort[b, 2, j0 + 1]
+        a0 = 0.5
+        if ti.static(weighted):
+            wsum = ti.abs(g0) + ti.abs(g1)
+            if wsum > 0:
+                a0 = ti.abs(g0) / wsum
+        vort[b, 0, j0] = a0 * vort[b, 0, j0] + (1.0 - a0) * vort[b, 0, j0 + 1]
+        vort[b, 1, j0] = a0 * vort[b, 1, j0] + (1.0 - a0) * vort[b, 1, j0 + 1]
+        vort[b, 2, j0] = g0 + g1
+        last = wake0 + nw - 1
+        for j in range(j0 + 1, last):
+            vort[b, 0, j] = vort[b, 0, j + 1]
+            vort[b, 1, j] = vort[b, 1, j + 1]
+            vort[b, 2, j] = vort[b, 2, j + 1]
+        vort[b, 2, last] = 0.0
+        nw -= 1
+    return nw
+
+
 def rollout_kernel_for(fp, pair_kernel: PairKernel = "exact") -> tuple:
     """The (Params struct, kernel) for Taichi float type `fp` (ti.f32 or ti.f64), its
     free-vortex pairs evaluated by `pair_kernel` where it applies (`pair_kernel.resolve`:
@@ -406,6 +686,77 @@ def _build(fp, pair_kernel):
         max_wake=ti.i32,
         encounter_reserve=ti.i32,  # wake slots over N_w,max while in encounter sub-steps
     )
+
+    @ti.func
+    def plate_velocities(
+        b,
+        vort: ti.template(),
+        s_bound: ti.template(),
+        s_sys: ti.template(),
+        r_le,
+        e_t,
+        n,
+        r_ref,
+        v_ref,
+        w,
+        n_gather,
+        p,
+    ):
+        """Stage plate: one wake gather over the plate's 2 N_b + 1 points, alternately
+        collocation points (no-through-flow, s_sys row 0) and bound vortices (s_bound rows
+        3-4, for the loads); returns ṽ = v_free - v_plate at the LE and the TE."""
+        nb = p.n_bound
+        v_le = ti.Vector([0.0, 0.0])
+        v_te = ti.Vector([0.0, 0.0])
+        for kp in range(2 * nb + 1):
+            r = r_le + (kp * 0.5 * p.panel_length) * e_t
+            v = free_velocity(b, r[0], r[1], vort, n_gather)
+            i = kp // 2
+            if kp % 2 == 1:
+                s_bound[b, 3, i] = v[0]
+                s_bound[b, 4, i] = v[1]
+            else:
+                v -= v_ref + w * ti.Vector([-(r - r_ref)[1], (r - r_ref)[0]])
+                s_sys[b, 0, i] = -v.dot(n)
+                if i == 0:
+                    v_le = v
+                if i == nb:
+                    v_te = v
+        return v_le, v_te
+
+    @ti.func
+    def vortex_velocities(
+        b,
+        vort: ti.template(),
+        s_bound: ti.template(),
+        s_vel: ti.template(),
+        pairs: ti.template(),
+        wake0,
+        n_free,
+        n_gather,
+        n_tail,
+        p,
+    ):
+        """Stage velocities: every free vortex's, from the free and bound vortices at t, plus
+        a disturbance pair's imposed drift (s_vel)."""
+        for i in range(n_free):
+            x = vort[b, 0, i]
+            z = vort[b, 1, i]
+            v = free_velocity(b, x, z, vort, n_gather)
+            for j in range(n_gather, n_tail):
+                v += vortex_velocity(b, x, z, vort, j)
+            if i >= wake0:
+                v += bound_velocity(b, x, z, s_bound, p.bound_floor2, False)
+            else:
+                v += bound_velocity(b, x, z, s_bound, vort[b, 3, i], True)
+                q = i // 2
+                drift = ti.Vector([pairs[b, q, PAIR_DRIFT_X], pairs[b, q, PAIR_DRIFT_Z]])
+                if pairs[b, q, PAIR_IMPOSED] != 0.0:
+                    v = drift
+                else:
+                    v += drift
+            s_vel[b, 0, i] = v[0]
+            s_vel[b, 1, i] = v[1]
 
     @ti.kernel
     def rollout_kernel(
@@ -499,97 +850,35 @@ def _build(fp, pair_kernel):
                         shed = 0
                         if ti.static(vpm_wing):
                             n_free = wake0 + nw
-                            free_total = 0.0
-                            for j in range(n_free):
-                                if j >= wake0:
-                                    vort[b, 2, j] = vort[b, 2, j] * decay
-                                free_total += vort[b, 2, j]
-                            for i in range(nb):
-                                rb = r_le + ((i + 0.5) * p.panel_length) * e_t
-                                s_bound[b, 0, i] = rb[0]
-                                s_bound[b, 1, i] = rb[1]
+                            free_total = decay_wake(b, vort, wake0, n_free, decay)
+                            place_bound(b, s_bound, r_le, e_t, p)
                             n_gather = lane_padded(n_free, n_slots)
-                            # One gather over the plate's 2 N_b + 1 points, alternately
-                            # collocation points (no-through-flow, ṽ = v_free - v_plate) and
-                            # bound vortices (kept for the loads: only the vortices shed this
-                            # step are added there, instead of gathering the wake twice).
-                            v_le = ti.Vector([0.0, 0.0])
-                            v_te = ti.Vector([0.0, 0.0])
-                            for kp in range(2 * nb + 1):
-                                r = r_le + (kp * 0.5 * p.panel_length) * e_t
-                                v = free_velocity(b, r[0], r[1], vort, n_gather)
-                                i = kp // 2
-                                if kp % 2 == 1:
-                                    s_bound[b, 3, i] = v[0]
-                                    s_bound[b, 4, i] = v[1]
-                                else:
-                                    v -= v_ref + w * ti.Vector([-(r - r_ref)[1], (r - r_ref)[0]])
-                                    s_sys[b, 0, i] = -v.dot(n)
-                                    if i == 0:
-                                        v_le = v
-                                    if i == nb:
-                                        v_te = v
+                            v_le, v_te = plate_velocities(
+                                b, vort, s_bound, s_sys, r_le, e_t, n, r_ref, v_ref, w, n_gather, p
+                            )
                             s_sys[b, 0, nb + 1] = -free_total
                             base_lev = r_le + p.lev_s * e_t
                             base_tev = r_le + p.tev_s * e_t
                             pos_lev = base_lev
                             pos_tev = base_tev
                             if ti.static(convective_shed):
-                                frac_dt = p.shed_fraction * h
-                                tev_s = p.chord + clamp(
-                                    frac_dt * v_te.norm(), p.shed_floor, p.shed_cap
-                                )
-                                # The LEV leaves along the flow past the LE (the shear layer over
-                                # the suction side), turned off the chord to at least the angle
-                                # asin(lev_clearance): a vortex lying over the plate near it would
-                                # mimic the bound vortices below and make the system singular.
-                                lev_d = clamp(frac_dt * v_le.norm(), p.shed_floor, p.shed_cap)
-                                dirv = v_le / ti.max(v_le.norm(), 1e-12)
-                                h_n = dirv.dot(n)
-                                if ti.abs(h_n) < p.lev_clearance:
-                                    side = 1.0 if h_n >= 0 else -1.0
-                                    tang = dirv - h_n * n
-                                    tang = tang / ti.max(tang.norm(), 1e-12)
-                                    cos_min = ti.sqrt(1.0 - p.lev_clearance**2)
-                                    dirv = cos_min * tang + side * p.lev_clearance * n
-                                off = lev_d * dirv
-                                pos_lev = r_le + off
-                                pos_tev = r_le + tev_s * e_t
-                            mode = ATTACHED
-                            if ti.static(not suction_lev):
-                                if ti.abs(alpha) > p.alpha_crit:
-                                    shed = 1
-                                    mode = SEPARATED
-                            moved = 0
-                            # One call site (a second inlined copy slows the whole step): the
-                            # attached solve, then, with the LE suction over its critical value,
-                            # the solve that sheds the LEV holding it there.
-                            for attempt in range(2):
-                                moved = solve_surface(
-                                    b,
-                                    mode,
-                                    kinv,
-                                    base_wash,
-                                    s_sys,
-                                    r_le,
-                                    e_t,
-                                    n,
-                                    pos_lev,
-                                    pos_tev,
-                                    p,
-                                    convective_shed,
-                                )
-                                again = 0
-                                if ti.static(suction_lev):
-                                    g1 = s_sys[b, 1, 0]
-                                    g_crit = p.lesp_crit * v_ref.norm() * p.panel_length
-                                    if attempt == 0 and ti.abs(g1) > g_crit:
-                                        again = 1
-                                        shed = 1
-                                        mode = SUCTION
-                                        s_sys[b, 0, 0] = g_crit if g1 > 0 else -g_crit
-                                if again == 0:
-                                    break
+                                pos_lev, pos_tev = shed_positions(r_le, e_t, n, v_le, v_te, h, p)
+                            shed, moved = solve(
+                                b,
+                                alpha,
+                                v_ref,
+                                kinv,
+                                base_wash,
+                                s_sys,
+                                r_le,
+                                e_t,
+                                n,
+                                pos_lev,
+                                pos_tev,
+                                p,
+                                convective_shed,
+                                suction_lev,
+                            )
                             if moved == 0:
                                 pos_lev = base_lev
                                 pos_tev = base_tev
@@ -606,31 +895,23 @@ def _build(fp, pair_kernel):
                             vort[b, 2, n_free] = s_sys[b, 1, nb + 1]
                             n_free += 1
                             nw = n_free - wake0
-                            # Unsteady Bernoulli:
-                            # Δp_i = ρ[Γ_i/l_b ṽ·e_t + ∂/∂t Σ_{j≤i}Γ_j + Γ_LEV/Δt].
-                            cum = 0.0
-                            imp = ti.Vector([0.0, 0.0])
-                            bound_total = 0.0
-                            for i in range(nb):
-                                rb = ti.Vector([s_bound[b, 0, i], s_bound[b, 1, i]])
-                                v = ti.Vector([s_bound[b, 3, i], s_bound[b, 4, i]])
-                                for j in range(n_before, n_free):
-                                    v += vortex_velocity(b, rb[0], rb[1], vort, j)
-                                v -= v_ref + w * ti.Vector([-(rb - r_ref)[1], (rb - r_ref)[0]])
-                                g_new = s_sys[b, 1, i]
-                                cum += g_new - gb[b, i]
-                                dp = p.air_density * (
-                                    g_new / p.panel_length * v.dot(e_t) + (cum + g_lev) / h
-                                )
-                                f = p.panel_length * p.span * dp
-                                f_w += f * n
-                                m_w -= f * (
-                                    (i + 0.5) * p.panel_length - p.ref_s
-                                )  # nose-up positive
-                                gb[b, i] = g_new
-                                s_bound[b, 2, i] = g_new
-                                bound_total += g_new
-                                imp += g_new * ti.Vector([rb[1], -rb[0]])
+                            f_w, m_w, bound_total, imp = bernoulli_loads(
+                                b,
+                                vort,
+                                s_bound,
+                                s_sys,
+                                gb,
+                                n_before,
+                                n_free,
+                                r_ref,
+                                v_ref,
+                                w,
+                                e_t,
+                                n,
+                                g_lev,
+                                h,
+                                p,
+                            )
                             total = bound_total
                             for j in range(n_free):
                                 total += vort[b, 2, j]
@@ -640,140 +921,12 @@ def _build(fp, pair_kernel):
                             out[b, t, OUT_IMPULSE_X] = imp[0]
                             out[b, t, OUT_IMPULSE_Z] = imp[1]
                             n_gather, n_tail = gather_split(n_free, n_slots)
-                            # Velocities of every free vortex from free and bound vortices at t,
-                            # plus a disturbance pair's imposed drift.
-                            for i in range(n_free):
-                                x = vort[b, 0, i]
-                                z = vort[b, 1, i]
-                                v = free_velocity(b, x, z, vort, n_gather)
-                                for j in range(n_gather, n_tail):
-                                    v += vortex_velocity(b, x, z, vort, j)
-                                if i >= wake0:
-                                    v += bound_velocity(b, x, z, s_bound, p.bound_floor2, False)
-                                else:
-                                    v += bound_velocity(b, x, z, s_bound, vort[b, 3, i], True)
-                                    q = i // 2
-                                    drift = ti.Vector(
-                                        [pairs[b, q, PAIR_DRIFT_X], pairs[b, q, PAIR_DRIFT_Z]]
-                                    )
-                                    if pairs[b, q, PAIR_IMPOSED] != 0.0:
-                                        v = drift
-                                    else:
-                                        v += drift
-                                s_vel[b, 0, i] = v[0]
-                                s_vel[b, 1, i] = v[1]
-                            # A pair is cut when it, or its midpoint's path, crosses the offset
-                            # chord;
-                            # a cut pair fades out linearly over its fade time (0: removed at once).
-                            q1 = r_le - p.cut_offset * n
-                            q2 = q1 + p.chord * e_t
-                            live_pairs = 0
-                            for q in range(n_pairs):
-                                if dact[b, q] != 0:
-                                    i0 = 2 * q
-                                    i1 = 2 * q + 1
-                                    a_old = ti.Vector([vort[b, 0, i0], vort[b, 1, i0]])
-                                    b_old = ti.Vector([vort[b, 0, i1], vort[b, 1, i1]])
-                                    a_new = a_old + h * ti.Vector(
-                                        [s_vel[b, 0, i0], s_vel[b, 1, i0]]
-                                    )
-                                    b_new = b_old + h * ti.Vector(
-                                        [s_vel[b, 0, i1], s_vel[b, 1, i1]]
-                                    )
-                                    mid_old = 0.5 * (a_old + b_old)
-                                    mid_new = 0.5 * (a_new + b_new)
-                                    age = pairs[b, q, PAIR_AGE]
-                                    if age >= 0.0:
-                                        age += h
-                                    elif pairs[b, q, PAIR_FADE] >= 0.0 and (
-                                        segments_cross(a_new, b_new, q1, q2)
-                                        or segments_cross(mid_old, mid_new, q1, q2)
-                                    ):
-                                        # Aged from when the midpoint crossed the chord line within
-                                        # the step, so the fade does not start on the step grid.
-                                        h_old = (mid_old - q1).dot(n)
-                                        h_new = (mid_new - q1).dot(n)
-                                        lam = 1.0
-                                        if h_old != h_new:
-                                            lam = clamp(h_old / (h_old - h_new), 0.0, 1.0)
-                                        age = (1.0 - lam) * h
-                                    pairs[b, q, PAIR_AGE] = age
-                                    if age >= 0.0:
-                                        fade = pairs[b, q, PAIR_FADE]
-                                        left = 0.0
-                                        if fade > 0.0:
-                                            left = ti.max(0.0, 1.0 - age / fade)
-                                        g_left = left * pairs[b, q, PAIR_GAMMA]
-                                        vort[b, 2, i0] = g_left
-                                        vort[b, 2, i1] = -g_left
-                                        if left <= 0.0:
-                                            dact[b, q] = 0
-                                    if dact[b, q] != 0:
-                                        live_pairs += 1
-                                elif pairs[b, q, PAIR_AGE] >= 0.0:
-                                    # Removed: aged on, for the sub-steps after the encounter.
-                                    pairs[b, q, PAIR_AGE] += h
-                            # Wake first (it reads the disturbance vortices' start positions).
-                            for i in range(wake0, n_free):
-                                x = vort[b, 0, i]
-                                z = vort[b, 1, i]
-                                vx = s_vel[b, 0, i]
-                                vz = s_vel[b, 1, i]
-                                n_wsub = 1
-                                v_dist = ti.Vector([0.0, 0.0])
-                                if live_pairs > 0:
-                                    v_dist, near2 = disturbance_velocity(
-                                        b, x, z, vort, s_vel, wake0, 0.0
-                                    )
-                                    step2 = v_dist.norm_sqr() * h * h
-                                    ratio = ti.sqrt(step2 / near2) / SUBSTEP_FRACTION
-                                    n_wsub = ti.min(ti.cast(ti.ceil(ratio), ti.i32), MAX_SUBSTEPS)
-                                if n_wsub > 1:
-                                    v_rest = ti.Vector([vx, vz]) - v_dist
-                                    hs = h / n_wsub
-                                    pos = ti.Vector([x, z])
-                                    for ks in range(n_wsub):
-                                        v1, _ = disturbance_velocity(
-                                            b, pos[0], pos[1], vort, s_vel, wake0, ks * hs
-                                        )
-                                        mid = pos + 0.5 * hs * (v_rest + v1)
-                                        v2, _ = disturbance_velocity(
-                                            b, mid[0], mid[1], vort, s_vel, wake0, (ks + 0.5) * hs
-                                        )
-                                        pos += hs * (v_rest + v2)
-                                    vort[b, 0, i] = pos[0]
-                                    vort[b, 1, i] = pos[1]
-                                else:
-                                    vort[b, 0, i] = x + vx * h
-                                    vort[b, 1, i] = z + vz * h
-                            for i in range(ti.min(wake0, n_free)):
-                                vort[b, 0, i] = vort[b, 0, i] + s_vel[b, 0, i] * h
-                                vort[b, 1, i] = vort[b, 1, i] + s_vel[b, 1, i] * h
-                            # Merge the two oldest wake vortices while over N_w,max (the oldest
-                            # slot accumulates); the vacated last slot gets Γ = 0.
-                            while nw > wake_limit:
-                                j0 = wake0
-                                g0 = vort[b, 2, j0]
-                                g1 = vort[b, 2, j0 + 1]
-                                a0 = 0.5
-                                if ti.static(weighted_merge):
-                                    wsum = ti.abs(g0) + ti.abs(g1)
-                                    if wsum > 0:
-                                        a0 = ti.abs(g0) / wsum
-                                vort[b, 0, j0] = (
-                                    a0 * vort[b, 0, j0] + (1.0 - a0) * vort[b, 0, j0 + 1]
-                                )
-                                vort[b, 1, j0] = (
-                                    a0 * vort[b, 1, j0] + (1.0 - a0) * vort[b, 1, j0 + 1]
-                                )
-                                vort[b, 2, j0] = g0 + g1
-                                last = wake0 + nw - 1
-                                for j in range(j0 + 1, last):
-                                    vort[b, 0, j] = vort[b, 0, j + 1]
-                                    vort[b, 1, j] = vort[b, 1, j + 1]
-                                    vort[b, 2, j] = vort[b, 2, j + 1]
-                                vort[b, 2, last] = 0.0
-                                nw -= 1
+                            vortex_velocities(
+                                b, vort, s_bound, s_vel, pairs, wake0, n_free, n_gather, n_tail, p
+                            )
+                            live_pairs = cut_pairs(b, vort, s_vel, dact, pairs, r_le, e_t, n, h, p)
+                            convect(b, vort, s_vel, wake0, n_free, live_pairs, h)
+                            nw = merge_oldest(b, vort, wake0, nw, wake_limit, weighted_merge)
                         else:
                             f_w = flat_plate_force(g[THETA], v_ref, p.wing_area, p.air_density)
                         f_sum += f_w
