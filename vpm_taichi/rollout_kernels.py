@@ -128,10 +128,6 @@ def free_velocity_for(pair_kernel: PairKernel = "exact"):
     return free_velocity
 
 
-#: The exact one (`rollout_kernel_for` builds the kernel with the pair it is asked for).
-free_velocity = free_velocity_for("exact")
-
-
 @ti.func
 def vortex_velocity(b, x, z, vort: ti.template(), j):
     """Velocity at (x, z) of free vortex j alone (the `free_velocity` pair)."""
