@@ -1,6 +1,7 @@
 """`vpm fly` in software in the loop, and its failures as a user meets them."""
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -203,8 +204,9 @@ def test_the_sensor_hears_a_ring_fired_at_launch_at_once():
     """The trigger's baseline is set on the launcher, so a ring fired at launch 0.3 m from the
     sensor is heard within a few readings, not after a warm-up in flight."""
     d = load_mission("perch_disturbed.yaml").disturbance.model_dump()
-    sx, sz = d["sensor_position"]
-    d.update(inject_time=0.0, center=[sx, sz - 0.3], direction_deg=90.0)
+    a = math.radians(d["direction_deg"])
+    e = np.array([math.cos(a), math.sin(a)])
+    d.update(inject_time=0.0, center=(np.asarray(d["sensor_position"]) - 0.3 * e).tolist())
     m = _mission(sitl={"operator_jitter_s": 0.0}, disturbance=d)
     sim = scenarios.simulator_for(m)
     plan = flight.offline_plan(m, perching.PerchPlanner(sim, m.perch_settings()))
@@ -337,8 +339,6 @@ def test_characterization_recovers_the_rings_speed_circulation_and_trigger_offse
     """Paper §V-A in SITL: two sensors 2 m apart give the speed, the trigger sensor's peak
     gives Γ, and the offset at the trigger is where the pair's axial flow first exceeds the
     threshold, u(s) = Γh/(π√(a⁴ + (s² + h²)²)) with ½ρu² = 15 Pa, at most one reading later."""
-    import math
-
     from vpm_taichi.model import ring_pair
     from vpm_taichi.sitl import characterize_ring
 
@@ -354,9 +354,11 @@ def test_characterization_recovers_the_rings_speed_circulation_and_trigger_offse
     h, a, rho = ring.separation / 2, ring.core_radius, m.glider.air_density
     u_t = math.sqrt(2 * 15.0 / rho)
     s_star = math.sqrt(math.sqrt((gamma * h / (math.pi * u_t)) ** 2 - a**4) - h**2)
-    ahead = -ch["offset_from_sensor"][1]  # the ring travels up, towards the sensor
+    e = np.array([math.cos(ring.direction), math.sin(ring.direction)])
+    off = np.asarray(ch["offset_from_sensor"])
+    ahead = -off @ e  # the pair's centre is still short of the sensor, along its travel
     assert s_star - 6.0 * 0.01 - 0.01 <= ahead <= s_star + 1e-3
-    assert abs(ch["offset_from_sensor"][0]) < 1e-3
+    assert abs(off @ np.array([-e[1], e[0]])) < 1e-3  # and on the sensor's line
 
 
 def test_ring_bound_needs_a_disturbance():
@@ -368,7 +370,8 @@ def test_ring_bound_needs_a_disturbance():
 def test_knowing_the_ring_perches_in_the_ideal_world():
     """The disturbed perch's regression (deterministic: `sitl: {ideal: true}`, the shipped
     planner, f32 as `vpm fly` flies): hearing the ring on the launcher, the compensated
-    controller ends under 12 cm; blind to it, the same controller ends over 20 cm off."""
+    controller ends under 20 cm; blind to it, the same controller ends over 40 cm off
+    (measured 14.1 and 58.4 cm: the head-on ring hits the blind glider hard)."""
     from vpm_taichi import runtime
 
     runtime.init("cpu", "f32")
@@ -383,4 +386,4 @@ def test_knowing_the_ring_perches_in_the_ideal_world():
         c: flight.fly(m, condition=c, seed=0, fast=True, plan=plan, record_wake=False).final_error
         for c in ("compensated", "uncompensated")
     }
-    assert err["compensated"] < 0.12 < 0.20 < err["uncompensated"], err
+    assert err["compensated"] < 0.20 < 0.40 < err["uncompensated"], err

@@ -125,7 +125,8 @@ def test_the_simulated_world_is_built_from_settings_not_the_mission():
     w = m.world_setup()
     assert w.glider == m.glider.params() and w.vpm == m.model.params()
     assert w.cannon.ring == m.disturbance.ring() and w.cannon.inject_time == -0.15
-    assert w.cannon.sensor_facing == pytest.approx(-math.pi / 2)
+    # the sensor faces the oncoming ring
+    assert math.cos(w.cannon.sensor_facing - w.cannon.ring.direction) == pytest.approx(-1.0)
     ideal = parse_mission({"simulation": {"dt": 0.01}, "sitl": {"ideal": True}}).world_setup()
     assert ideal.config.truth_dt == 0.01 and ideal.config.link_latency_s == 0.0
     assert load_mission("perch.yaml").world_setup().cannon is None

@@ -173,12 +173,12 @@ class DisturbanceSection(_Strict):
     core_radius: Annotated[float, Field(gt=0, le=1)] = 0.021  # a = 0.15 R
     ring_model: Literal["paper_pair", "kelvin_ring"] = "kelvin_ring"  # see model.ring_pair
     cut: Literal["fade", "instant"] = "fade"  # cut by the wing: fade over d/U, or the paper's
-    center: tuple[float, float] = (3.2, -5.78)
-    direction_deg: float = 90.0
+    center: tuple[float, float] = (7.27, -0.38)
+    direction_deg: float = 180.0  # head on, back along the approach
     inject_time: Annotated[float, Field(ge=-5, le=60)] = -0.15  # s after launch (< 0: before)
-    sensor_position: tuple[float, float] = (3.2, -5.48)
-    sensor_facing_deg: float = -90.0  # the sensor's outward normal (here: facing down)
-    offset_from_sensor: tuple[float, float] = (0.0, -0.061)  # `vpm fly --characterize`
+    sensor_position: tuple[float, float] = (6.97, -0.38)
+    sensor_facing_deg: float = 0.0  # the sensor's outward normal (facing the oncoming ring)
+    offset_from_sensor: tuple[float, float] = (0.061, 0.0)  # `vpm fly --characterize`
 
     def ring(self, center: tuple[float, float] | None = None) -> Ring:
         """The ring as the model takes it, centred at `center` (default: where it is fired)."""
