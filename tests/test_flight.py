@@ -7,6 +7,7 @@ import subprocess
 import sys
 import textwrap
 import tty
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -16,6 +17,7 @@ from typer.testing import CliRunner
 
 from cli import app
 from vpm_taichi import flight, perching, scenarios
+from vpm_taichi.controller import PlannerError, PlannerProcess
 from vpm_taichi.missions import load_mission, parse_mission
 from vpm_taichi.protocol import FrameDecoder
 
@@ -275,6 +277,17 @@ def test_faults_mid_flight_end_it_with_neutral_a_log_and_one_line(tmp_path, faul
     assert summary["aborted"] == [reason]
     frames = [c for c in RrdReader(out / "undisturbed-00.rrd").stream()]
     assert any(c.entity_path == "/plots/elevator/command_deg" for c in frames)
+
+
+def test_a_planner_process_that_cannot_start_is_one_line_and_closes_cleanly():
+    """Process.start itself fails (here: a setup that cannot be pickled to the child; on a
+    machine out of processes, OSError): one PlannerError line, and the flight's cleanup
+    (`close`) must not raise on the process that never started."""
+    setup = replace(load_mission("perch.yaml").planner_setup(), x0=lambda: None)
+    proc = PlannerProcess(setup)
+    with pytest.raises(PlannerError, match=r"^the planner process could not start: \w+"):
+        proc.start()
+    proc.close()
 
 
 def test_nan_mocap_pose_is_its_own_abort_reason(tmp_path):

@@ -432,7 +432,14 @@ class PlannerProcess:
             args=(child, self.setup, self.threads),
             daemon=True,
         )
-        self._proc.start()
+        try:
+            self._proc.start()
+        except Exception as err:  # noqa: BLE001 - e.g. out of processes, an unpicklable setup
+            self._proc = None
+            line = (str(err).splitlines() or [""])[0][:160]
+            raise PlannerError(
+                f"the planner process could not start: {type(err).__name__}: {line}"
+            ) from None
         try:
             first = self._conn.recv() if self._conn.poll(timeout) else None
         except (EOFError, OSError):
