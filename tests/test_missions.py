@@ -1,8 +1,9 @@
 """Mission files: defaults, the shipped missions, and one-line errors for bad input."""
 
 import math
-from dataclasses import asdict
+from dataclasses import asdict, replace
 
+import numpy as np
 import pytest
 
 from vpm_taichi.glider import GliderParams
@@ -130,6 +131,19 @@ def test_the_simulated_world_is_built_from_settings_not_the_mission():
     ideal = parse_mission({"simulation": {"dt": 0.01}, "sitl": {"ideal": True}}).world_setup()
     assert ideal.config.truth_dt == 0.01 and ideal.config.link_latency_s == 0.0
     assert load_mission("perch.yaml").world_setup().cannon is None
+
+
+def test_the_truths_wake_is_the_models_unless_the_world_sets_its_own():
+    from vpm_taichi.sitl import truth_simulator
+
+    m = load_mission("perch.yaml")
+    default = truth_simulator(m.world_setup())
+    assert default.dt == m.sitl.truth_dt and default.vpm == m.model.params()
+    fine = parse_mission({"sitl": {"truth_dt": 0.0025, "truth_max_wake_particles": 240}})
+    sim = truth_simulator(fine.world_setup())
+    assert sim.dt == 0.0025 and sim.vpm.max_wake == 240
+    assert sim.vpm == replace(fine.model.params(), max_wake=240)  # nothing else moves
+    assert sim.initial_state(np.zeros(7)).vortices.shape[2] >= 240 + 2
 
 
 def test_replans_take_the_controllers_sample_counts_and_the_process_gets_built_settings():

@@ -362,6 +362,9 @@ class SitlSection(_Strict):
 
     ideal: bool = False
     truth_dt: Annotated[float, Field(gt=0, le=0.1)] = _WORLD.truth_dt
+    # the truth's N_w,max (None: model.max_wake_particles); scaled with 1/truth_dt it keeps
+    # the wake's time span, e.g. 240 at 2.5 ms (README "How converged the SITL truth is")
+    truth_max_wake_particles: Annotated[int, Field(ge=2, le=10000)] | None = None
     launch_std: Weights7 = _WORLD.launch_std
     mocap_noise_m: Annotated[float, Field(ge=0)] = _WORLD.mocap_noise_m
     mocap_noise_rad: Annotated[float, Field(ge=0)] = _WORLD.mocap_noise_rad
@@ -372,7 +375,8 @@ class SitlSection(_Strict):
 
     def config(self) -> WorldConfig:
         """The world's imperfections (`ideal` is already resolved into them)."""
-        return WorldConfig(**self.model_dump(exclude={"ideal"}))
+        d = self.model_dump(exclude={"ideal", "truth_max_wake_particles"})
+        return WorldConfig(**d, truth_max_wake=self.truth_max_wake_particles)
 
 
 class Mission(_Strict):

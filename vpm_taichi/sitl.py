@@ -29,11 +29,13 @@ from .rollout import Simulator
 
 @dataclass(frozen=True)
 class WorldConfig:
-    """The simulated world's imperfections (mission section `sitl:`): the truth's Δt [s], the
-    launch variation σ per state, mocap noise [m, rad] and latency [s], the link latency [s],
-    the operator's firing jitter [s] and the pressure sensor's noise [Pa]."""
+    """The simulated world's imperfections (mission section `sitl:`): the truth's Δt [s] and
+    N_w,max (None: the model's), the launch variation σ per state, mocap noise [m, rad] and
+    latency [s], the link latency [s], the operator's firing jitter [s] and the pressure
+    sensor's noise [Pa]."""
 
     truth_dt: float = 0.005
+    truth_max_wake: int | None = None
     launch_std: tuple[float, ...] = (0.02, 0.02, 0.02, 0.0, 0.15, 0.1, 0.1)
     mocap_noise_m: float = 5e-4
     mocap_noise_rad: float = 3e-3
@@ -161,11 +163,18 @@ class RingShot:
     ring: Ring
 
 
+def truth_simulator(setup: WorldSetup) -> Simulator:
+    """The truth's VPM: the model's settings at `truth_dt`, with `truth_max_wake` if set."""
+    s = setup.config
+    vpm = setup.vpm if s.truth_max_wake is None else replace(setup.vpm, max_wake=s.truth_max_wake)
+    return Simulator(setup.glider, vpm, s.truth_dt)
+
+
 class SimWorld:
     def __init__(self, setup: WorldSetup, rng: np.random.Generator, disturbed: bool) -> None:
         self.setup = setup
         g, s = setup.glider, setup.config
-        self.truth = Simulator(g, setup.vpm, s.truth_dt)
+        self.truth = truth_simulator(setup)
         self.x0 = np.asarray(setup.launch_state, float) + rng.normal(0.0, 1.0, 7) * np.asarray(
             s.launch_std
         )
@@ -276,7 +285,7 @@ def fly_open_loop(
     held over steps of `dt`, the cannon's ring fired at `fire_time` [s] (None: not fired);
     returns the final x_g."""
     truth_dt = setup.config.truth_dt
-    sim = Simulator(setup.glider, setup.vpm, truth_dt)
+    sim = truth_simulator(setup)
     per = max(1, int(round(dt / truth_dt)))
     rates = np.repeat(np.asarray(u, float), per)[None, :]
     state = sim.initial_state(np.asarray(setup.launch_state, float))
