@@ -215,3 +215,8 @@ def test_fuzz_frame_accessors_read_or_refuse(kind, payload):
             read()
         except ProtocolError as err:
             assert "bytes" in str(err) and "\n" not in str(err)
+
+
+def test_channel_pulses_are_clipped_to_the_frame_range():
+    (frame,) = FrameDecoder().feed(encode_channels([70000, -5, 1500], 3))
+    assert frame.channels() == [0xFFFF, 0, 1500]

@@ -39,7 +39,8 @@ def encode(kind: int, seq: int, payload: bytes) -> bytes:
 
 def encode_channels(pulses_us: list[int], seq: int) -> bytes:
     """A CHANNELS frame; pulse widths are clipped to the uint16 range."""
-    return encode(CHANNELS, seq, struct.pack(f"<{len(pulses_us)}H", *pulses_us))
+    clipped = [min(max(int(p), 0), 0xFFFF) for p in pulses_us]
+    return encode(CHANNELS, seq, struct.pack(f"<{len(clipped)}H", *clipped))
 
 
 def encode_pressure(pascal: float, seq: int) -> bytes:
