@@ -46,8 +46,9 @@ def test_calibration_is_linear_clamped_and_reversible():
 class FakeRelay(threading.Thread):
     """A relay on the master side of a pty: READY, then decodes frames, sends pressure."""
 
-    def __init__(self, pressures=(1.0, 2.0, 40.0)):
+    def __init__(self, pressures=(1.0, 2.0, 40.0), reads=True):
         super().__init__(daemon=True)
+        self.reads = reads  # False: a wedged relay that never takes the bytes
         self.master, slave = os.openpty()
         self.path = os.ttyname(slave)
         os.close(slave)
@@ -63,6 +64,9 @@ class FakeRelay(threading.Thread):
             for i, p in enumerate(self.pressures):
                 os.write(self.master, encode_pressure(p, i))
             while not self.stop.is_set():
+                if not self.reads:
+                    self.stop.wait(0.02)
+                    continue
                 r, _, _ = select.select([self.master], [], [], 0.02)
                 if r:
                     self.frames += self.decoder.feed(os.read(self.master, 1024))
@@ -112,6 +116,33 @@ def test_unplugged_port_is_a_one_line_error_and_close_still_works():
     link.close()  # best effort neutral, no exception
 
 
+def test_a_wedged_link_ends_the_flight_in_one_line_instead_of_hanging():
+    """The relay stops taking bytes (a stalled USB adapter): once the pty's buffer is full a
+    write would block for ever; it must become HardwareError within the write timeout, and
+    close() (neutral first) must return, reporting that neutral was not sent."""
+    dev = FakeRelay(pressures=(), reads=False)
+    dev.start()
+    link = RelayLink(RelayConfig(port=dev.path, ready_timeout_s=2.0))
+    link.open()
+    box = {}
+
+    def fly():
+        try:
+            for _ in range(1_000_000):  # the buffer holds ~1 000 frames
+                link.send_elevator(0.1)
+        except HardwareError as err:
+            box["err"] = err
+        box["closed"] = link.close()
+
+    th = threading.Thread(target=fly, daemon=True)
+    th.start()
+    th.join(20.0)
+    assert not th.is_alive(), "a write to the wedged link never returned"
+    assert "lost" in str(box["err"]) and "\n" not in str(box["err"])
+    assert link.sent > 100 and box["closed"] is False
+    dev.unplug()
+
+
 def test_missing_port_and_silent_relay():
     with pytest.raises(HardwareError, match="/dev/ttyNOPE: cannot open"):
         RelayLink(RelayConfig(port="/dev/ttyNOPE")).open()
@@ -151,6 +182,11 @@ def test_mocap_mock_backend_pose_and_axis_mapping():
     assert (pose.x, pose.z) == pytest.approx((1.5, -0.4))
     assert pose.theta == pytest.approx(math.radians(30))
     assert client.next_pose().t > pose.t  # streaming at 120 Hz
+    time.sleep(0.1)  # a control loop that fell behind: ~12 frames wait in the queue
+    got = client.next_poses()
+    assert len(got) >= 4 and all(b.t > a.t for a, b in zip(got, got[1:], strict=False))
+    newest = got[-1].t
+    assert client.next_poses()[0].t > newest  # the queue was emptied: the next one is new
     assert client.close()
     mapped = MocapClient(MocapConfig(forward_axis="-y", up_axis="+x"))
     x, z, th = mapped.pose(np.array([1.0, -2.0, 3.0]), (1.0, 0.0, 0.0, 0.0))

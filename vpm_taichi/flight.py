@@ -289,6 +289,7 @@ class _Flight:
         t0_wall, last_wall = time.perf_counter(), None
         if self.world is None:
             t0 = _wait_for_launch(self.mocap, self.est, self.cfg, self.link, self.trigger, on_armed)
+            t0_wall = time.perf_counter()  # the loop's pace counts from the launch
             if self.trigger.fired_at is not None:
                 self.trigger.fired_at -= t0  # on the flight's clock
         else:
@@ -298,27 +299,14 @@ class _Flight:
                 on_armed("launch: the simulated glider leaves the launcher")
         self.heard_before_launch()
         k = 0
-        while (frame := self.pose(k, t0, t0_wall)) is not None:
-            t, x, z, th = frame
-            if not all(math.isfinite(v) for v in (x, z, th)):
-                # its own reason, not "left the safety box at x = nan m"; the glider goes
-                # neutral as on every abort, and the estimate never sees the bad pose
-                self.log.aborted = f"mocap pose not finite at t = {t:.3f} s: " + _pose(x, z, th)
-                self.log.fatal = True
+        while (frames := self.poses(k, t0, t0_wall)) is not None:
+            if not self.estimate(k, frames):
                 break
-            self.log.mocap.append(frame)
-            if k == 0 and self.world is not None:  # the launcher's nominal exit velocity
-                self.est.seed(t, (x, z, th), self.x0[4:])
-            else:
-                self.est.update(t, x, z, th)
+            t = frames[-1][0]
             x_hat = self.est.state()
             if not np.isfinite(x_hat).all():
                 self.log.aborted = f"state estimate not finite at t = {t:.3f} s"
                 self.log.fatal = True
-                break
-            box = self.cfg.safety_box
-            if not (box[0] <= x <= box[1] and box[2] <= z <= box[3]):
-                self.log.aborted = f"left the safety box at x = {x:.2f} m, z = {z:.2f} m"
                 break
             self.observe(t, x_hat)
             self.sense_ring(t)
@@ -336,17 +324,39 @@ class _Flight:
                 last_wall = start
         self.finish()
 
-    def pose(self, k: int, t0: float, t0_wall: float):
-        """(t, x, z, θ) of frame k, or None once the horizon is flown."""
+    def poses(self, k: int, t0: float, t0_wall: float) -> list[tuple] | None:
+        """The mocap frames (t, x, z, θ) that arrived since tick k − 1, oldest first (SITL:
+        the one of tick k), or None once the horizon is flown."""
         if self.world is not None:
             t = k * self.frame_dt if self.fast else time.perf_counter() - t0_wall
             if t > self.t_end + 1e-9:
                 return None
             self.world.advance(t)
-            return (t, *self.world.mocap(t))
-        p = self.mocap.next_pose(timeout=self.cfg.stale_mocap_s)
-        t = p.t - t0
-        return None if t > self.t_end else (t, p.x, p.z, p.theta)
+            return [(t, *self.world.mocap(t))]
+        got = self.mocap.next_poses(timeout=self.cfg.stale_mocap_s)
+        frames = [(p.t - t0, p.x, p.z, p.theta) for p in got if p.t - t0 <= self.t_end]
+        return frames or None
+
+    def estimate(self, k: int, frames: list[tuple]) -> bool:
+        """Each frame into the log and the estimator; False (and the flight ends) on a pose
+        that is not finite or outside the safety box."""
+        for t, x, z, th in frames:
+            if not all(math.isfinite(v) for v in (x, z, th)):
+                # its own reason, not "left the safety box at x = nan m"; the glider goes
+                # neutral as on every abort, and the estimate never sees the bad pose
+                self.log.aborted = f"mocap pose not finite at t = {t:.3f} s: " + _pose(x, z, th)
+                self.log.fatal = True
+                return False
+            self.log.mocap.append((t, x, z, th))
+            if k == 0 and self.world is not None:  # the launcher's nominal exit velocity
+                self.est.seed(t, (x, z, th), self.x0[4:])
+            else:
+                self.est.update(t, x, z, th)
+            box = self.cfg.safety_box
+            if not (box[0] <= x <= box[1] and box[2] <= z <= box[3]):
+                self.log.aborted = f"left the safety box at x = {x:.2f} m, z = {z:.2f} m"
+                return False
+        return True
 
     def observe(self, t: float, x_hat: np.ndarray) -> None:
         """Step the controller's vortex model with the observed motion (and record it)."""

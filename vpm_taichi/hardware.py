@@ -58,6 +58,9 @@ class RelayConfig:
     channels: int = 8
     elevator_channel: int = 2  # 1-based; 2 on Futaba radios
     ready_timeout_s: float = 3.0  # opening the port resets the Nano (DTR)
+    # A frame is ~2 ms of bytes at 115200 baud: a write blocked this long means the link is
+    # wedged (a stalled USB adapter), and the flight must end instead of hanging in it.
+    write_timeout_s: float = 0.05
     calibration: ElevatorCalibration = ElevatorCalibration()
 
 
@@ -78,9 +81,13 @@ class RelayLink:
         cfg = self.config
         if self.port is None:
             try:
-                self.port = serial.serial_for_url(cfg.port, baudrate=cfg.baud, timeout=0.05)
+                self.port = serial.serial_for_url(
+                    cfg.port, baudrate=cfg.baud, timeout=0.05, write_timeout=cfg.write_timeout_s
+                )
             except (serial.SerialException, ValueError, OSError) as err:
                 raise HardwareError(f"serial port {cfg.port}: cannot open ({_why(err)})") from None
+        else:
+            self.port.write_timeout = cfg.write_timeout_s
         deadline = time.monotonic() + cfg.ready_timeout_s
         pending = b""
         while time.monotonic() < deadline:
@@ -145,8 +152,8 @@ class RelayLink:
         sent = False
         try:
             self.send_pulses([self.config.calibration.neutral_us] * self.config.channels)
-            self.port.flush()
             sent = True
+            self._drain(10 * self.config.write_timeout_s)  # before closing; bounded
         except (HardwareError, serial.SerialException, OSError):
             pass
         try:
@@ -155,6 +162,22 @@ class RelayLink:
             pass
         self.port = None
         return sent
+
+    def _drain(self, timeout: float) -> bool:
+        """Wait up to `timeout` for the output to leave (not `flush`: tcdrain has no timeout,
+        and a wedged adapter would hold the exit forever). True when it left; a pyserial
+        URL that loops the bytes back (loop://) holds them until read and returns False."""
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                waiting = self.port.out_waiting
+            except (AttributeError, NotImplementedError):  # a URL handler without it
+                return True
+            if not waiting:
+                return True
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.001)
 
     def _read(self, n: int) -> bytes:
         try:
@@ -236,7 +259,8 @@ class MocapClient:
     """Rigid-body poses from a `motioncapture` backend, mapped to the plane of motion.
 
     A reader thread blocks in `waitForNextFrame` (which releases the GIL and can wait forever
-    when nothing streams) and queues stamped poses; `next_pose` waits with a timeout.
+    when nothing streams) and queues stamped poses; `next_pose` waits with a timeout,
+    `next_poses` also takes the ones queued behind it.
     """
 
     def __init__(self, config: MocapConfig) -> None:
@@ -311,6 +335,17 @@ class MocapClient:
                 f"{self.where}: no frame of rigid body {self.config.rigid_body!r} "
                 f"within {timeout:.2f} s"
             ) from None
+
+    def next_poses(self, timeout: float = 0.1) -> list[Pose]:
+        """The next pose and every one queued behind it, oldest first: a control loop slower
+        than the mocap (240 Hz mocap, `rate_hz: 120`) takes them all, so its newest pose is
+        at most a frame old instead of a queue's length."""
+        poses = [self.next_pose(timeout)]
+        while True:
+            try:
+                poses.append(self._queue.get_nowait())
+            except queue.Empty:
+                return poses
 
     def close(self, timeout: float = 0.5) -> bool:
         """Stop the reader; True when it ended (a streaming backend returns each frame)."""
