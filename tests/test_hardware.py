@@ -220,3 +220,35 @@ def test_mocap_connect_times_out_on_a_silent_server():
     msg, took = out.stdout.strip().rsplit(" ", 1)
     assert msg.startswith("mocap vicon at 127.0.0.1:") and "no frame" in msg
     assert 0.4 < float(took) < 2.0
+
+
+REFUSED = """
+import os, socket, sys, time
+from vpm_taichi.hardware import HardwareError, MocapClient, MocapConfig
+s = socket.socket(); s.bind(("127.0.0.1", 0)); port = s.getsockname()[1]; s.close()
+t0 = time.monotonic()
+try:  # nothing listens: Vicon's SDK retries for ever holding the GIL
+    cfg = MocapConfig(system="vicon", host=f"127.0.0.1:{port}", connect_timeout_s=1.0)
+    MocapClient(cfg).connect()
+    print("connected?")
+except HardwareError as err:
+    print(err, round(time.monotonic() - t0, 2))
+sys.stdout.flush()
+os._exit(0)
+"""
+
+
+def test_mocap_connect_to_a_refused_port_times_out_in_one_line():
+    """The Vicon backend on a port nobody listens on (its software not running) never
+    returns and holds the GIL, so a thread's timeout cannot end it; the connect is probed in
+    a child process that is killed at the timeout."""
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-c", REFUSED], capture_output=True, text=True, timeout=30
+    )
+    assert out.returncode == 0, out.stderr
+    msg, took = out.stdout.strip().rsplit(" ", 1)
+    assert msg.startswith("mocap vicon at 127.0.0.1:") and "no answer within 1.0 s" in msg
+    assert 0.9 < float(took) < 3.0

@@ -8,8 +8,11 @@ does not answer within the connect timeout, a rigid body that is not streamed.
 
 from __future__ import annotations
 
+import json
 import math
 import queue
+import subprocess
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -287,9 +290,13 @@ class MocapClient:
                 box["err"] = err
 
         t0 = time.monotonic()
+        if cfg.system != "mock":
+            why = _probe_connect(cfg.system, args, cfg.connect_timeout_s)
+            if why is not None:
+                raise HardwareError(f"{self.where}: {why}")
         th = threading.Thread(target=connect_worker, daemon=True)
         th.start()
-        th.join(cfg.connect_timeout_s)
+        th.join(max(cfg.connect_timeout_s - (time.monotonic() - t0), 0.0))
         if th.is_alive():
             raise HardwareError(f"{self.where}: no answer within {cfg.connect_timeout_s} s")
         if "err" in box:
@@ -354,6 +361,30 @@ class MocapClient:
             return True
         self._thread.join(timeout)
         return not self._thread.is_alive()
+
+
+#: Connect once and leave at once (the SDK's threads may never end by themselves).
+_PROBE = (
+    "import json, os, sys, motioncapture\n"
+    "motioncapture.connect(sys.argv[1], json.loads(sys.argv[2]))\n"
+    "os._exit(0)"
+)
+
+
+def _probe_connect(system: str, args: dict, timeout: float) -> str | None:
+    """Connect once in a child process; None if it connected within `timeout` [s], else
+    the reason. A backend's connect may hold the GIL and retry for ever (Vicon's SDK on a
+    refused port or an unknown host), which no thread of ours could time out; a child can
+    be killed."""
+    cmd = [sys.executable, "-c", _PROBE, system, json.dumps(args)]
+    try:
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return f"no answer within {timeout} s"
+    if out.returncode != 0:
+        lines = out.stderr.strip().splitlines()
+        return f"cannot connect ({lines[-1][:160] if lines else f'exit code {out.returncode}'})"
+    return None
 
 
 def _why(err: BaseException) -> str:
