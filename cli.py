@@ -5,6 +5,7 @@ result; a CommandError becomes one line on stderr and its exit code."""
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import sys
@@ -62,6 +63,10 @@ class ConditionChoice(str, Enum):
     all = "all"
 
 
+#: Taichi's CPU backend starts this many threads at most (65 536 hung it past a minute).
+MAX_THREADS = 256
+
+
 def fail(message: str, code: int = 2) -> None:
     """A user's error: one line on stderr and a non-zero exit, no traceback."""
     typer.echo(f"error: {message}", err=True)
@@ -76,15 +81,31 @@ def _call(command: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
         fail(err.message, err.code)
 
 
+def _finite_json(value: object) -> object:
+    """NaN and ±inf as null: `json.dumps` would write NaN, which is not JSON."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite_json(v) for v in value]
+    return value
+
+
 def write_json(path: Path, payload: object) -> None:
     """Write a --json result; a path that cannot be written is a one-line error."""
     import json
 
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(payload, indent=2))
+        path.write_text(json.dumps(_finite_json(payload), indent=2, allow_nan=False))
     except OSError as err:
         fail(f"--json {path}: cannot write ({err.strerror or err})", 1)
+
+
+def check_json(path: Path | None) -> None:
+    """A --json path that cannot be written is refused before any work is done."""
+    _call(commands.check_output, "--json", path)
 
 
 def _stderr(line: str) -> None:
@@ -193,6 +214,7 @@ def simulate(
     ] = None,
 ) -> None:
     """Fly the glider open loop (or move the plate), log wake and loads to Rerun."""
+    check_json(json_path)
     with _progressbar("simulating") as progress:
         result = _call(
             commands.simulate,
@@ -223,7 +245,7 @@ def bench(
     mission: Annotated[str, typer.Option("--mission", "-m", help="Mission YAML.")] = "perch.yaml",
     arch: Annotated[ArchChoice, typer.Option(help="Taichi backend.")] = ArchChoice.cpu,
     threads: Annotated[
-        int | None, typer.Option(min=1, help="CPU threads (default: all cores).")
+        int | None, typer.Option(min=1, max=MAX_THREADS, help="CPU threads (default: all cores).")
     ] = None,
     steps: Annotated[int, typer.Option(min=1, max=10000, help="Steps per rollout.")] = 80,
     repeats: Annotated[int, typer.Option(min=1, max=100, help="Timed runs per row.")] = 7,
@@ -237,6 +259,7 @@ def bench(
     json_path: Annotated[Path | None, typer.Option("--json", help="Write the results.")] = None,
 ) -> None:
     """Time batched f32 rollouts against the paper's table and the NumPy reference."""
+    check_json(json_path)
     result = _call(
         commands.bench,
         mission,
@@ -285,7 +308,9 @@ def plan(
     ] = None,
     figure: Annotated[Path | None, typer.Option(help="Sweep figure (.png).")] = None,
     arch: Annotated[ArchChoice, typer.Option(help="Taichi backend.")] = ArchChoice.cpu,
-    threads: Annotated[int | None, typer.Option(min=1, help="CPU threads.")] = None,
+    threads: Annotated[
+        int | None, typer.Option(min=1, max=MAX_THREADS, help="CPU threads.")
+    ] = None,
     ring_bound: Annotated[
         bool,
         typer.Option(
@@ -297,6 +322,7 @@ def plan(
     ray_address: RayAddressOption = None,
 ) -> None:
     """Plan the perch (MPPI over VPM rollouts) and its least-squares TVLQR policy."""
+    check_json(json_path)
     if ring_bound:
         bound = _call(commands.ring_bound, mission, iterations=iterations or 30, threads=threads)
         typer.echo(bound.summary())
@@ -348,19 +374,37 @@ def fly(
     characterize: Annotated[
         bool, typer.Option(help="Characterize the ring at the sensor (SITL) and stop.")
     ] = False,
-    threads: Annotated[int | None, typer.Option(min=1, help="Planner CPU threads.")] = 1,
+    threads: Annotated[
+        int | None, typer.Option(min=1, max=MAX_THREADS, help="Planner CPU threads.")
+    ] = 1,
     workers: WorkersOption = None,
     ray_address: RayAddressOption = None,
 ) -> None:
     """Fly the perch with the real-time NMPC: the simulated glider, or the real one."""
+    check_json(json_path)
     if (workers is not None or ray_address is not None) and not fast:
         fail(
             "--workers and --ray-address are for --fast (lock-step) flights: "
             "real time is never distributed"
         )
     if characterize:
+        ignored = [
+            name
+            for name, given in (
+                ("--plan", plan_file is not None),
+                ("--out", out is not None),
+                ("--condition", condition.value != "mission"),
+                ("--workers", workers is not None),
+                ("--ray-address", ray_address is not None),
+            )
+            if given
+        ]
+        if ignored:
+            fail(f"--characterize fires the ring alone: {ignored[0]} does not apply to it")
         ch = _call(commands.characterize, mission, trials=trials, seed=seed, fast=fast)
         typer.echo(ch.summary())
+        if json_path is not None:
+            write_json(json_path, ch.to_json())
         return
     from vpm_taichi.flight import FlightInterrupted
 
@@ -430,6 +474,7 @@ def tune(
     ray_address: RayAddressOption = None,
 ) -> None:
     """Tune planner/policy settings for the lowest median lock-step SITL final error."""
+    check_json(json_path)
     if condition in (ConditionChoice.all,):
         fail("--condition all: vpm tune flies one condition")
     result = _call(
@@ -488,6 +533,7 @@ def validate_theory(
     json_path: Annotated[Path | None, typer.Option("--json", help="Write the table.")] = None,
 ) -> None:
     """Wagner, steady thin airfoil, Theodorsen plunge/pitch, vortex pair, Kelvin, convergence."""
+    check_json(json_path)
     result = _call(commands.validate_theory, out)
     typer.echo(result.summary())
     if json_path is not None:
@@ -509,6 +555,7 @@ def validate_flight(
     json_path: Annotated[Path | None, typer.Option("--json", help="Write the table.")] = None,
 ) -> None:
     """Body-z acceleration: measured against the VPM and the flat plate (paper §V-C)."""
+    check_json(json_path)
     result = _call(commands.validate_flight, logs, mission, dt=dt, window=window, out=out)
     typer.echo(result.summary())
     if json_path is not None:

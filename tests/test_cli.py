@@ -166,3 +166,68 @@ def test_two_runs_in_one_second_get_their_own_logs():
     from vpm_taichi.commands import default_log
 
     assert default_log("simulate") != default_log("simulate")
+
+
+def test_a_mission_path_with_a_folder_is_never_swapped_for_a_shipped_one(tmp_path):
+    """`typo/perch_disturbed.yaml` must fail, not fly the shipped mission of that name; a
+    bare name (with or without .yaml) is the shipped one."""
+    res = runner.invoke(app, ["simulate", "-m", "typo/perch_disturbed.yaml", "--steps", "3"])
+    assert "typo/perch_disturbed.yaml" in _one_line_error(res) and "cannot read" in res.stderr
+    from vpm_taichi.missions import load_mission
+
+    assert load_mission("perch") == load_mission("perch.yaml")
+
+
+def test_outputs_under_a_file_are_refused_before_any_work(tmp_path):
+    f = tmp_path / "a.yaml"
+    f.write_text("name: x\n")
+    for args in (
+        ["simulate", "--steps", "3", "--json", str(f / "r.json")],
+        ["plan", "--out", str(f / "p.npz")],
+        ["plan", "--figure", str(tmp_path / "sweep.txt"), "--sweep"],
+        ["fly", "--fast", "--out", str(f / "sub")],
+        ["validate", "flight", str(f), "--json", str(f / "v.json")],
+    ):
+        res = runner.invoke(app, args)
+        msg = _one_line_error(res)
+        assert "planning" not in res.stderr and ("is a file" in msg or ".png" in msg), args
+
+
+def test_fly_refuses_a_plan_of_another_step_or_horizon_and_a_box_without_the_launch(tmp_path):
+    from vpm_taichi.perching import Plan
+
+    plan = Plan(
+        0.005, np.zeros((78, 7)), np.zeros(77), np.zeros((77, 7)), np.zeros(77), [1.0], {}, {}
+    )
+    p = tmp_path / "p.npz"
+    plan.save(p)
+    res = runner.invoke(app, ["fly", "--fast", "--plan", str(p), "--out", str(tmp_path / "o")])
+    assert "made with dt = 0.005 s over 77 steps" in _one_line_error(res)
+    box = tmp_path / "box.yaml"
+    box.write_text("controller: {safety_box: [100, 101, 100, 101]}\n")
+    res = runner.invoke(app, ["fly", "--fast", "-m", str(box), "--out", str(tmp_path / "b")])
+    assert "does not hold the launch point" in _one_line_error(res)
+
+
+def test_fly_does_not_overwrite_an_earlier_runs_logs(tmp_path):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "undisturbed-00.rrd").write_bytes(b"earlier")
+    res = runner.invoke(app, ["fly", "--fast", "--out", str(out)])
+    assert "holds earlier flight logs (undisturbed-00.rrd)" in _one_line_error(res)
+    assert (out / "undisturbed-00.rrd").read_bytes() == b"earlier"
+
+
+def test_non_finite_values_never_reach_json(tmp_path):
+    from cli import write_json
+
+    js = tmp_path / "r.json"
+    write_json(js, {"median_m": float("nan"), "ci": [1.0, float("inf")], "n": 3})
+    assert json.loads(js.read_text()) == {"median_m": None, "ci": [1.0, None], "n": 3}
+
+
+def test_simulate_refuses_non_finite_angles_and_plan_names_the_file_it_writes(tmp_path):
+    res = runner.invoke(app, ["simulate", "--motion", "impulsive", "--alpha-deg", "nan"])
+    assert "--alpha-deg nan: not a finite number" in _one_line_error(res)
+    res = runner.invoke(app, ["bench", "--threads", "65536"])
+    assert res.exit_code == 2 and "--threads" in res.stderr

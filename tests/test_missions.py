@@ -49,6 +49,7 @@ def test_mission_is_found_in_the_missions_folder_from_elsewhere(tmp_path, monkey
         ({"model": {"merge_rule": "fancy"}}, "model.merge_rule:"),
         ({"model": {"pair_kernel": "quick"}}, "model.pair_kernel:"),
         ({"simulation": {"initial_state": [0, 0]}}, "simulation.initial_state"),
+        ({"planner": {"seed": -1}}, "planner.seed: must be >= 0"),
         ([1, 2], "expected a mapping"),
     ],
 )

@@ -90,12 +90,32 @@ def rerun_command(path: Path) -> str:
     return f"{exe if exe.exists() else 'rerun'} {path}"
 
 
-def _writable_file(option: str, path: Path | None) -> None:
-    """A log path that is a folder is a one-line error before any work."""
-    if path is not None and path.is_dir():
+def check_output(option: str, path: Path | None, folder: bool = False) -> None:
+    """An output path that cannot be written is a one-line error before any work: a folder
+    where a file goes (or a file where a folder goes), or a path under a file."""
+    if path is None:
+        return
+    if folder and path.exists() and not path.is_dir():
+        raise CommandError(f"{option} {path}: is a file; give a folder")
+    if not folder and path.is_dir():
         raise CommandError(
             f"{option} {path}: is a folder; give a file name (e.g. {path / 'run.rrd'})"
         )
+    for up in path.parents:  # the nearest existing ancestor must be a folder
+        if up.exists():
+            if not up.is_dir():
+                raise CommandError(f"{option} {path}: {up} is a file, not a folder")
+            break
+
+
+#: What matplotlib writes here, by suffix.
+FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
+
+
+def _writable_file(option: str, path: Path | None) -> None:
+    check_output(option, path)
+    if option == "--figure" and path is not None and path.suffix.lower() not in FIGURE_SUFFIXES:
+        raise CommandError(f"--figure {path}: give a {', '.join(FIGURE_SUFFIXES)} file name")
 
 
 def _cannot_write(option: str, path: Path, err: OSError) -> CommandError:
@@ -172,6 +192,14 @@ def simulate(
     }
     flown = None
     _writable_file("--out", out)
+    for option, value in (
+        ("--speed", speed),
+        ("--alpha-deg", alpha_deg),
+        ("--pitch-rate-deg", pitch_rate_deg),
+        ("--pitch-max-deg", pitch_max_deg),
+    ):
+        if value is not None and not math.isfinite(value):
+            raise CommandError(f"{option} {value}: not a finite number")
     if plan_file is not None:
         flown = load_plan(plan_file)
         if motion != "glider":
@@ -464,6 +492,8 @@ def plan(
     sample_traj = planner.rollouts(base, last.samples, ring).traj
     stamp = run_stamp()
     out = out or LOG_DIR / f"plan-{stamp}.npz"
+    if out.suffix != ".npz":  # NumPy adds it; the path printed must be the one written
+        out = out.with_name(out.name + ".npz")
     log = log or LOG_DIR / f"plan-{stamp}.rrd"
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -946,6 +976,30 @@ def fly(
         except CampaignError as err:
             raise CommandError(err.message, err.code) from None
     m = load(mission, {})
+    # Everything a user can get wrong, before Taichi starts or anything is flown.
+    out_dir = out or LOG_DIR / f"fly-{run_stamp()}"
+    check_output("--out", out_dir, folder=True)
+    earlier = sorted(out_dir.glob("*.rrd")) if out_dir.is_dir() else []
+    if earlier:  # they would be overwritten, or mixed with this run's
+        raise CommandError(
+            f"--out {out_dir}: holds earlier flight logs ({earlier[0].name}); give a new folder"
+        )
+    x0 = m.simulation.initial_state
+    box = m.controller.safety_box
+    if not (box[0] <= x0[0] <= box[1] and box[2] <= x0[1] <= box[3]):
+        raise CommandError(
+            f"mission {mission}: controller.safety_box {list(box)} does not hold the launch "
+            f"point (x, z) = ({x0[0]:g}, {x0[1]:g}) m: every flight would abort at launch"
+        )
+    plan0 = None
+    if plan_file is not None:
+        plan0 = load_plan(plan_file)
+        dt, steps = m.simulation.dt, m.planner.horizon_steps
+        if abs(plan0.dt - dt) > 1e-12 or len(plan0.u_nominal) != steps:
+            raise CommandError(
+                f"--plan {plan_file}: made with dt = {plan0.dt:g} s over "
+                f"{len(plan0.u_nominal)} steps; mission {mission} flies dt = {dt:g} s over {steps}"
+            )
     from . import runtime
 
     runtime.init("cpu", "f32", None if fast else 1)
@@ -964,9 +1018,6 @@ def fly(
     )
     if any(c != "undisturbed" for c in conds) and m.disturbance is None:
         raise CommandError(f"condition {conds[-1]}: mission {mission} has no disturbance section")
-    out_dir = out or LOG_DIR / f"fly-{run_stamp()}"
-    if out_dir.exists() and not out_dir.is_dir():
-        raise CommandError(f"--out {out_dir}: is a file; give a folder")
     sim = scenarios.simulator_for(m)
     hw: dict = {}
     try:
@@ -976,9 +1027,7 @@ def fly(
                 hw["link"], hw["mocap"] = flight.connect_hardware(m)
             except HardwareError as err:
                 raise CommandError(f"cannot start the flight: {err}", 1) from None
-        if plan_file is not None:
-            plan0 = load_plan(plan_file)
-        else:
+        if plan0 is None:
             note("planning the perch before launch ...")
             plan0 = flight.offline_plan(m, perching.PerchPlanner(sim, m.perch_settings()))
             if not plan_is_finite(plan0):

@@ -159,7 +159,7 @@ def check_sampling(source: str, t: np.ndarray) -> float:
     `RATE_HZ`: a column in ms or µs shows up here, not as a replay that never ends."""
     rate = 1.0 / float(np.median(np.diff(t)))
     lo, hi = RATE_HZ
-    if not lo <= rate <= hi:
+    if not lo * (1 - 1e-9) <= rate <= hi * (1 + 1e-9):  # 10 Hz exactly is 9.999…9 in floats
         hint = " (is t in ms or µs? it must be seconds)" if rate < lo else ""
         raise FlightDataError(
             f"{source}: column 't' samples at {rate:.3g} Hz, outside {lo:g} Hz–"

@@ -226,7 +226,7 @@ class PlannerSection(_Strict):
     noise_smoothing_steps: Annotated[int, Field(ge=1, le=1000)] = _MPPI.noise_smoothing_steps
     target_state: State7 = _PERCH.target_state  # x_d
     terminal_weights: Weights7 = _PERCH.terminal_weights  # diag Q
-    seed: int = _MPPI.seed
+    seed: Annotated[int, Field(ge=0, le=2**63 - 1)] = _MPPI.seed
 
     def mppi(self, samples: int | None = None) -> MPPIConfig:
         """MPPI's settings; `samples` overrides K (the in-flight replans')."""
@@ -543,12 +543,16 @@ def shipped_missions() -> list[Path]:
 
 
 def resolve_path(path: str | Path) -> Path:
-    """`path` as given, else the shipped mission of that name (`MISSIONS_DIR`)."""
+    """`path` as given; a bare name (no folder) that is not a file here is the shipped
+    mission of that name (`MISSIONS_DIR`, `.yaml` optional). A path with a folder is never
+    swapped for a shipped file: `typo/perch.yaml` must fail, not fly `perch.yaml`."""
     p = Path(path)
-    if p.exists() or p.is_absolute():
+    if p.exists() or p.is_absolute() or p.parent != Path("."):
         return p
-    alt = MISSIONS_DIR / p.name
-    return alt if alt.exists() else p
+    for alt in (MISSIONS_DIR / p.name, MISSIONS_DIR / f"{p.name}.yaml"):
+        if alt.is_file():
+            return alt
+    return p
 
 
 def _check_numbers(data: object, source: str) -> None:

@@ -44,7 +44,9 @@ def encode_channels(pulses_us: list[int], seq: int) -> bytes:
 
 
 def encode_pressure(pascal: float, seq: int) -> bytes:
-    return encode(PRESSURE, seq, struct.pack("<i", int(round(pascal * 1000))))
+    """A PRESSURE frame in mPa, clipped to the int32 range (±2.1 MPa)."""
+    mpa = min(max(int(round(pascal * 1000)), -(2**31)), 2**31 - 1)
+    return encode(PRESSURE, seq, struct.pack("<i", mpa))
 
 
 def encode_status(good: int, bad: int, failsafe: bool, seq: int) -> bytes:
