@@ -157,3 +157,13 @@ def test_replans_take_the_controllers_sample_counts_and_the_process_gets_built_s
     setup = pickle.loads(pickle.dumps(m.planner_setup()))  # what crosses to the process
     assert setup.settings == s and setup.glider == m.glider.params()
     assert setup.min_replan_steps == m.controller.min_replan_steps
+
+
+def test_a_key_given_twice_is_refused_naming_it_and_its_line(tmp_path):
+    p = tmp_path / "twice.yaml"
+    p.write_text("glider:\n  mass: 0.5\nmodel: {decay_rate: 0.1}\nglider:\n  mass: 0.9\n")
+    with pytest.raises(MissionError, match=r"line 4: key 'glider' appears twice"):
+        load_mission(p)
+    ok = tmp_path / "ok.yaml"  # the same key in two sections is not a repeat
+    ok.write_text("planner: {seed: 3, samples: 16}\npolicy: {samples: 8}\n")
+    assert load_mission(ok).policy.samples == 8

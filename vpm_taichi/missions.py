@@ -604,23 +604,26 @@ def parse_mission(data: object, source: str = "mission") -> Mission:
 
 
 def _check_yaml_shape(text: str, source: str) -> None:
-    """Refuse deep nesting and alias bombs from the YAML event stream, before anything is
-    built: the parser is a state machine (no recursion), and the expanded size of each
-    anchor is counted, so `*a` costs what it would expand to."""
+    """Refuse deep nesting, alias bombs and a key given twice in one mapping (YAML keeps the
+    last silently) from the YAML event stream, before anything is built: the parser is a
+    state machine (no recursion), and the expanded size of each anchor is counted, so `*a`
+    costs what it would expand to."""
     size: dict[str, int] = {}
-    open_: list[list] = []  # per open collection: [anchor, expanded values so far]
+    # per open collection: [anchor, expanded values so far, is a mapping, items, keys seen]
+    open_: list[list] = []
     total = 0
     for ev in yaml.parse(text, Loader=yaml.SafeLoader):
         if isinstance(ev, (yaml.MappingStartEvent, yaml.SequenceStartEvent)):
             if len(open_) >= MAX_DEPTH:
                 line = ev.start_mark.line + 1 if ev.start_mark else "?"
                 raise MissionError(f"{source}: line {line}: nested deeper than {MAX_DEPTH}")
-            open_.append([ev.anchor, 1])
+            open_.append([ev.anchor, 1, isinstance(ev, yaml.MappingStartEvent), 0, set()])
             continue
+        key = None
         if isinstance(ev, (yaml.MappingEndEvent, yaml.SequenceEndEvent)):
-            anchor, n = open_.pop()
+            anchor, n = open_.pop()[:2]
         elif isinstance(ev, yaml.ScalarEvent):
-            anchor, n = ev.anchor, 1
+            anchor, n, key = ev.anchor, 1, ev.value
         elif isinstance(ev, yaml.AliasEvent):
             if ev.anchor in (o[0] for o in open_):
                 raise MissionError(
@@ -633,7 +636,18 @@ def _check_yaml_shape(text: str, source: str) -> None:
             size[anchor] = n
         total += n if not open_ else 0
         if open_:
-            open_[-1][1] += n
+            parent = open_[-1]
+            parent[1] += n
+            if parent[2]:  # a mapping's items alternate key, value
+                if parent[3] % 2 == 0 and key is not None and key != "<<":
+                    if key in parent[4]:
+                        line = ev.start_mark.line + 1 if ev.start_mark else "?"
+                        raise MissionError(
+                            f"{source}: line {line}: key {_short(key, 40)} appears twice in "
+                            "one mapping (YAML would keep the last)"
+                        )
+                    parent[4].add(key)
+                parent[3] += 1
         if n > MAX_NODES or total > MAX_NODES or (open_ and open_[-1][1] > MAX_NODES):
             raise MissionError(f"{source}: aliases expand to more than {MAX_NODES} values")
 
