@@ -25,6 +25,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -192,7 +193,9 @@ def read_recording(path: Path) -> Trajectory:
 
     series: dict[str, tuple[list, list]] = {}
     try:
-        chunks = list(RrdReader(path).stream())
+        with warnings.catch_warnings():  # its multi-line warning before our one line
+            warnings.simplefilter("ignore")
+            chunks = list(RrdReader(path).stream())
     except Exception as err:  # noqa: BLE001 - the reader's own error is the message
         raise FlightDataError(f"{path}: not a readable Rerun recording ({err})") from None
     for chunk in chunks:

@@ -138,7 +138,8 @@ class SimulationSection(_Strict):
     """Integration and the open-loop flight of `vpm simulate`."""
 
     dt: Annotated[float, Field(gt=0, le=0.1)] = 0.01
-    steps: Annotated[int, Field(ge=1, le=1_000_000)] = 77
+    # the wake and loads of each step are kept for the log, ~23 kB a step: 100 000 is ~2.3 GB
+    steps: Annotated[int, Field(ge=1, le=100_000)] = 77
     precision: Literal["f32", "f64"] = "f64"
     initial_state: tuple[float, float, float, float, float, float, float] = (
         0.0,
