@@ -372,6 +372,19 @@ def test_characterization_recovers_the_rings_speed_circulation_and_trigger_offse
     ahead = -off @ e  # the pair's centre is still short of the sensor, along its travel
     assert s_star - 6.0 * 0.01 - 0.01 <= ahead <= s_star + 1e-3
     assert abs(off @ np.array([-e[1], e[0]])) < 1e-3  # and on the sensor's line
+    assert ch["dropped"] == 0
+
+
+def test_a_characterization_spoilt_by_pressure_noise_says_so():
+    """8 Pa of sensor noise crosses the 15 Pa trigger on the launcher, before the ring: the
+    message names the noise and the threshold, not the sensor's position."""
+    from vpm_taichi.sitl import characterize_ring
+
+    m = parse_mission(
+        {**load_mission("perch_disturbed.yaml").model_dump(), "sitl": {"pressure_noise_pa": 8}}
+    )
+    with pytest.raises(ValueError, match="fired on the pressure noise before the ring"):
+        characterize_ring(m.world_setup(), 15.0, 1.0, shots=2)
 
 
 def test_ring_bound_needs_a_disturbance():
@@ -400,3 +413,18 @@ def test_knowing_the_ring_perches_in_the_ideal_world():
         for c in ("compensated", "uncompensated")
     }
     assert err["compensated"] < 0.20 < 0.40 < err["uncompensated"], err
+
+
+def test_the_truths_open_loop_flight_lasts_the_plan_whatever_its_step():
+    """`fly_open_loop` (the ring bound's truth flights) holds each rate for its share of the
+    plan's time: with truth_dt 3 ms (not a divisor of 10 ms) it flies the same 0.77 s as
+    at 2.5 ms, so the two end close together (it flew 0.69 s before, 0.5 m short)."""
+    from vpm_taichi.sitl import fly_open_loop
+
+    m = load_mission("perch.yaml")
+    u = scenarios.elevator_rates(m.simulation.elevator_rate_schedule, 77, 0.01)
+    ends = {}
+    for truth_dt in (0.0025, 0.003):
+        fine = parse_mission({"sitl": {"truth_dt": truth_dt}})
+        ends[truth_dt] = fly_open_loop(fine.world_setup(), u, 0.01, None)
+    assert np.hypot(*(ends[0.003][:2] - ends[0.0025][:2])) < 0.05, ends

@@ -167,3 +167,16 @@ def test_a_key_given_twice_is_refused_naming_it_and_its_line(tmp_path):
     ok = tmp_path / "ok.yaml"  # the same key in two sections is not a repeat
     ok.write_text("planner: {seed: 3, samples: 16}\npolicy: {samples: 8}\n")
     assert load_mission(ok).policy.samples == 8
+
+
+@pytest.mark.parametrize("value", [True, 1, "true", "yes", "on"])
+def test_ideal_is_resolved_for_every_spelling_of_true(value):
+    """pydantic reads 1 and "yes" as true: the ideal world must be resolved for them too, not
+    flown as the full SITL under an `ideal` flag."""
+    s = parse_mission({"sitl": {"ideal": value}}).sitl
+    assert s.ideal and s.truth_dt == 0.01 and s.link_latency_s == 0.0 and s.mocap_noise_m == 0.0
+
+
+def test_a_truth_step_the_model_would_refuse_is_refused():
+    with pytest.raises(MissionError, match=r"sitl\.truth_dt 0\.06 s is longer than"):
+        parse_mission({"sitl": {"truth_dt": 0.06}})

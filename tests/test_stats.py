@@ -33,3 +33,32 @@ def test_paired_wins_counts_strict_improvements_seed_by_seed():
 def test_paired_difference_is_the_median_of_per_seed_differences():
     e, b = np.array([1.0, 5.0, 2.0]), np.array([2.0, 1.0, 4.0])
     assert paired_difference_ci(e, b)[0] == pytest.approx(-1.0)
+
+
+def test_a_trial_without_a_final_error_is_left_out_and_counted():
+    """A flight that aborts on its first frame has no final error (NaN): the condition's
+    median, the paired comparison and the JSON use the others and say how many are missing."""
+    from pathlib import Path
+
+    from vpm_taichi.commands import FlyReport
+    from vpm_taichi.flight import FlightLog
+
+    target = np.array([3.5, 0.0, 0.785, 0.0, 0.5, -0.5, 0.0])
+
+    def log(cond, seed, dist):
+        f = FlightLog(cond, seed, "sim", True, 0.01, target)
+        if dist is not None:
+            f.truth.append(target + [dist, 0, 0, 0, 0, 0, 0])
+        return f
+
+    runs = {
+        "uncompensated": [log("uncompensated", s, d) for s, d in enumerate([0.4, 0.5, 0.6])],
+        "compensated": [log("compensated", s, d) for s, d in enumerate([None, 0.1, 0.7])],
+    }
+    report = FlyReport("m.yaml", True, 3, runs, Path("o"), None)
+    js = report.to_json()
+    c = js["conditions"]["compensated"]
+    assert c["no_final_error"] == 1 and c["median_m"] == pytest.approx(0.4)
+    p = js["paired_vs_uncompensated"]["compensated"]
+    assert (p["wins"], p["seeds"]) == (1, 2)  # seed 0 is left out, not counted as a loss
+    assert "(1 of 3 with no final error: aborted)" in report.summary()

@@ -778,7 +778,12 @@ class RingCharacterization:
         off, std = ch["offset_from_sensor"], ch["std"]
         return "\n".join(
             [
-                f"ring characterized over {ch['shots']} shots (mean ± std):",
+                f"ring characterized over {ch['shots']} shots (mean ± std)"
+                + (
+                    f", {ch['dropped']} dropped (a sensor missed the ring):"
+                    if ch["dropped"]
+                    else ":"
+                ),
                 f"  speed {ch['speed']:.3f} ± {ch['speed_std']:.3f} m/s "
                 f"(two sensors {ch['baseline_m']:g} m apart)",
                 f"  centre at the trigger, from the sensor: ({off[0]:+.4f} ± {std[0]:.4f}, "
@@ -851,7 +856,8 @@ class FlyReport:
         ]
         paired = self._paired()
         for c, logs in self.results.items():
-            e = 100 * np.array([f.final_error for f in logs])
+            every = 100 * np.array([f.final_error for f in logs])
+            e = every[np.isfinite(every)]  # a flight aborted on its first frame has none
             med, lo, hi = median_ci(e)
             late = [s for f in logs if (s := f.replan_stats()["late_share"]) is not None]
             shown = f"{100 * np.mean(late):.0f}%" if late else "- (none answered)"
@@ -862,9 +868,12 @@ class FlyReport:
                     f"better on {p['wins']}/{p['seeds']}, median Δ {100 * p['median_delta_m']:+.1f}"
                     f" [{100 * p['delta_ci_m'][0]:+.1f}, {100 * p['delta_ci_m'][1]:+.1f}]"
                 )
+            missing = len(every) - len(e)
+            mean, std = (e.mean(), e.std()) if len(e) else (math.nan, math.nan)
             lines.append(
-                f"{c:>13}  {med:6.1f} [{lo:5.1f}, {hi:5.1f}]   {e.mean():6.1f} ± {e.std():5.1f}"
+                f"{c:>13}  {med:6.1f} [{lo:5.1f}, {hi:5.1f}]   {mean:6.1f} ± {std:5.1f}"
                 f"     {vs:<32} {shown}"
+                + (f"  ({missing} of {len(every)} with no final error: aborted)" if missing else "")
             )
         if self.figures is not None:
             lines.append("figures: " + ", ".join(str(p) for p in self.figures))
@@ -886,6 +895,10 @@ class FlyReport:
             b = np.array([f.final_error for f in base])
             if [f.seed for f in self.results[c]] != [f.seed for f in base]:
                 continue
+            both = np.isfinite(e) & np.isfinite(b)  # seeds where both have a final error
+            if not both.any():
+                continue
+            e, b = e[both], b[both]
             wins, n = paired_wins(e, b)
             med, lo, hi = paired_difference_ci(e, b)
             out[c] = {
@@ -903,11 +916,12 @@ class FlyReport:
         summary = {"mission": self.mission, "fast": self.fast, "trials": self.trials}
         conditions = {}
         for c, logs in self.results.items():
-            e = 100 * np.array([f.final_error for f in logs])
-            med, lo, hi = median_ci(e / 100)
+            e = np.array([f.final_error for f in logs])
+            med, lo, hi = median_ci(e[np.isfinite(e)])
             conditions[c] = {
                 "seeds": [f.seed for f in logs],
                 "final_error_m": [f.final_error for f in logs],
+                "no_final_error": int(np.sum(~np.isfinite(e))),
                 "median_m": med,
                 "median_ci95_m": [lo, hi],
                 "trigger_s": [f.trigger_t for f in logs],

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
 
 from .controller import ControllerConfig, PlannerSetup
 from .glider import XDOT, ZDOT, GliderParams
@@ -403,7 +403,11 @@ class Mission(_Strict):
         if not isinstance(data, dict) or not isinstance(data.get("sitl"), dict):
             return data
         sitl = data["sitl"]
-        if sitl.get("ideal") is not True:
+        try:  # as pydantic will read it: 1, "true", "yes" and "on" are true too
+            ideal = TypeAdapter(bool).validate_python(sitl.get("ideal", False))
+        except ValidationError:
+            return data  # the field's own check names it
+        if not ideal:
             return data
         sim = data.get("simulation")
         dt = sim.get("dt", SimulationSection().dt) if isinstance(sim, dict) else None
@@ -750,6 +754,18 @@ def physical_problems(m: Mission) -> list[str]:
             out.append(
                 f"simulation.dt {dt:g} s times the pitch frequency {omega:.3g} rad/s "
                 f"(ρ S_e U² l / I) is {dt * omega:.2g} > 1: the pitch integration diverges"
+            )
+    if rho > 0:  # the truth's own step must be as stable as the model's
+        truth_dt = m.sitl.truth_dt
+        if truth_dt > tau / 2:
+            out.append(
+                f"sitl.truth_dt {truth_dt:g} s is longer than {tau / 2:.3g} s, half the lift's "
+                f"damping time m/(ρ S_w U) at the launch speed {speed:.3g} m/s"
+            )
+        elif truth_dt * omega > 1:
+            out.append(
+                f"sitl.truth_dt {truth_dt:g} s times the pitch frequency {omega:.3g} rad/s "
+                f"(ρ S_e U² l / I) is {truth_dt * omega:.2g} > 1: the truth's pitch diverges"
             )
     truth_steps = m.planner.horizon_steps * dt / m.sitl.truth_dt
     if truth_steps > MAX_TRUTH_STEPS:

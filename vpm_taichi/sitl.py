@@ -286,8 +286,12 @@ def fly_open_loop(
     returns the final x_g."""
     truth_dt = setup.config.truth_dt
     sim = truth_simulator(setup)
-    per = max(1, int(round(dt / truth_dt)))
-    rates = np.repeat(np.asarray(u, float), per)[None, :]
+    u = np.asarray(u, float)
+    # Each truth step takes the rate held at its midpoint, over the plan's whole duration
+    # (a truth_dt that does not divide dt must not stretch or shrink the flight).
+    n = max(1, int(round(len(u) * dt / truth_dt)))
+    held = np.minimum(((np.arange(n) + 0.5) * truth_dt / dt).astype(int), len(u) - 1)
+    rates = u[held][None, :]
     state = sim.initial_state(np.asarray(setup.launch_state, float))
     if fire_time is not None and setup.cannon is not None:
         k = min(max(int(math.ceil(fire_time / truth_dt - 1e-9)), 0), rates.shape[1])
@@ -348,6 +352,7 @@ def characterize_ring(
     rho, dt = setup.glider.air_density, 0.01
     core = c.ring.core_radius if c.ring.core_radius is not None else setup.vpm.core_radius
     speeds, offsets, gammas = [], [], []
+    early = 0  # shots where a sensor's trigger fired before the ring (on the noise)
     for i in range(shots):
         world = SimWorld(bench, np.random.default_rng(seed + i), disturbed=True)
         trigs = [PressureTrigger(trigger_pa, trigger_tau_s) for _ in sensors]
@@ -374,12 +379,19 @@ def characterize_ring(
                     readings.append((t, p))
             t += dt
         world.close()
+        if any(tr.fired_at is not None and tr.fired_at < world.ring.t_fire for tr in trigs):
+            early += 1
         if offset is None or crossed[1] is None:
             continue
         offsets.append(offset)
         speeds.append(baseline_m / (crossed[1] - crossed[0]))
         gammas.append(pair_circulation_from_peak(_peak(readings), rho, c.ring.separation, core))
     if not offsets:
+        if early:
+            raise ValueError(
+                f"the trigger fired on the pressure noise before the ring in {early} of {shots} "
+                "shots: raise controller.trigger_threshold_pa or lower sitl.pressure_noise_pa"
+            )
         raise ValueError("the simulated sensors never triggered: check the sensor position")
     arr = np.array(offsets)
     return {
@@ -391,6 +403,7 @@ def characterize_ring(
         "circulation_std": float(np.std(gammas)),
         "baseline_m": baseline_m,
         "shots": len(arr),
+        "dropped": shots - len(arr),  # a sensor did not trigger on the ring, or fired early
     }
 
 
