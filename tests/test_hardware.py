@@ -193,62 +193,49 @@ def test_mocap_mock_backend_pose_and_axis_mapping():
     assert (x, z) == (2.0, 1.0) and th == pytest.approx(math.atan2(1.0, 0.0))
 
 
-SILENT_SERVER = """
+VICON_CONNECT = """
 import os, socket, sys, time
 from vpm_taichi.hardware import HardwareError, MocapClient, MocapConfig
-srv = socket.socket(); srv.bind(("127.0.0.1", 0)); srv.listen(1)  # accepts, never speaks
-host = f"127.0.0.1:{srv.getsockname()[1]}"
+server, timeout = sys.argv[1], float(sys.argv[2])
+srv = socket.socket(); srv.bind(("127.0.0.1", 0)); port = srv.getsockname()[1]
+if server == "silent":
+    srv.listen(1)  # accepts, never speaks
+else:
+    srv.close()  # nothing listens: Vicon's SDK retries for ever holding the GIL
 t0 = time.monotonic()
 try:
-    MocapClient(MocapConfig(system="vicon", host=host, connect_timeout_s=0.5)).connect()
-    print("connected?")
-except HardwareError as err:
-    print(err, round(time.monotonic() - t0, 2))
-sys.stdout.flush()
-os._exit(0)  # the SDK's reader thread is still blocked in C++
-"""
-
-
-def test_mocap_connect_times_out_on_a_silent_server():
-    import subprocess
-    import sys
-
-    out = subprocess.run(
-        [sys.executable, "-c", SILENT_SERVER], capture_output=True, text=True, timeout=30
-    )
-    assert out.returncode == 0, out.stderr
-    msg, took = out.stdout.strip().rsplit(" ", 1)
-    assert msg.startswith("mocap vicon at 127.0.0.1:") and "no frame" in msg
-    assert 0.4 < float(took) < 2.0
-
-
-REFUSED = """
-import os, socket, sys, time
-from vpm_taichi.hardware import HardwareError, MocapClient, MocapConfig
-s = socket.socket(); s.bind(("127.0.0.1", 0)); port = s.getsockname()[1]; s.close()
-t0 = time.monotonic()
-try:  # nothing listens: Vicon's SDK retries for ever holding the GIL
-    cfg = MocapConfig(system="vicon", host=f"127.0.0.1:{port}", connect_timeout_s=1.0)
+    cfg = MocapConfig(system="vicon", host=f"127.0.0.1:{port}", connect_timeout_s=timeout)
     MocapClient(cfg).connect()
     print("connected?")
 except HardwareError as err:
     print(err, round(time.monotonic() - t0, 2))
 sys.stdout.flush()
-os._exit(0)
+os._exit(0)  # the SDK's reader thread may still be blocked in C++
 """
+
+
+def _vicon_connect(server: str, timeout: float) -> tuple[str, float]:
+    """(the one-line error, seconds it took) of a Vicon connect to a local server that is
+    `silent` (accepts, never speaks) or `refused` (nothing listens), in a child process."""
+    import subprocess
+    import sys
+
+    args = [sys.executable, "-c", VICON_CONNECT, server, str(timeout)]
+    out = subprocess.run(args, capture_output=True, text=True, timeout=30)
+    assert out.returncode == 0, out.stderr
+    msg, took = out.stdout.strip().rsplit(" ", 1)
+    assert msg.startswith("mocap vicon at 127.0.0.1:")
+    return msg, float(took)
+
+
+def test_mocap_connect_times_out_on_a_silent_server():
+    msg, took = _vicon_connect("silent", 0.5)
+    assert "no frame" in msg and 0.4 < took < 2.0
 
 
 def test_mocap_connect_to_a_refused_port_times_out_in_one_line():
     """The Vicon backend on a port nobody listens on (its software not running) never
     returns and holds the GIL, so a thread's timeout cannot end it; the connect is probed in
     a child process that is killed at the timeout."""
-    import subprocess
-    import sys
-
-    out = subprocess.run(
-        [sys.executable, "-c", REFUSED], capture_output=True, text=True, timeout=30
-    )
-    assert out.returncode == 0, out.stderr
-    msg, took = out.stdout.strip().rsplit(" ", 1)
-    assert msg.startswith("mocap vicon at 127.0.0.1:") and "no answer within 1.0 s" in msg
-    assert 0.9 < float(took) < 3.0
+    msg, took = _vicon_connect("refused", 1.0)
+    assert "no answer within 1.0 s" in msg and 0.9 < took < 3.0
