@@ -123,6 +123,10 @@ def test_truncated_plan_file_is_one_line(tmp_path):
     res = runner.invoke(app, ["simulate", "--plan", str(cut), "--out", str(tmp_path / "x.rrd")])
     assert "not a readable plan file" in _one_line_error(res)
     assert not (tmp_path / "x.rrd").exists()
+    text = tmp_path / "notes.txt"
+    text.write_text("not a plan\n")
+    res = runner.invoke(app, ["fly", "--fast", "--plan", str(text), "--out", str(tmp_path / "o")])
+    assert "not a plan file (not an .npz" in _one_line_error(res)
 
 
 def test_the_error_names_the_option_at_fault():

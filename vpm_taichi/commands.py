@@ -71,6 +71,13 @@ def load_plan(path: Path):
     """A `vpm plan` file, or a CommandError (truncated, not a plan, not finite)."""
     from .perching import Plan
 
+    try:  # not even a zip archive: NumPy would speak of pickles
+        with open(path, "rb") as f:
+            zipped = f.read(4) == b"PK\x03\x04"
+    except OSError as err:
+        raise CommandError(f"--plan {path}: cannot read ({err.strerror or err})") from None
+    if not zipped:
+        raise CommandError(f"--plan {path}: not a plan file (not an .npz that vpm plan wrote)")
     try:
         plan = Plan.load(path)
     except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as err:
