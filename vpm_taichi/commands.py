@@ -119,12 +119,6 @@ def check_output(option: str, path: Path | None, folder: bool = False) -> None:
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
 
 
-def _writable_file(option: str, path: Path | None) -> None:
-    check_output(option, path)
-    if option == "--figure" and path is not None and path.suffix.lower() not in FIGURE_SUFFIXES:
-        raise CommandError(f"--figure {path}: give a {', '.join(FIGURE_SUFFIXES)} file name")
-
-
 def _cannot_write(option: str, path: Path, err: OSError) -> CommandError:
     return CommandError(f"{option} {path}: cannot write ({err.strerror or err})", 1)
 
@@ -198,7 +192,7 @@ def simulate(
         if v is not None
     }
     flown = None
-    _writable_file("--out", out)
+    check_output("--out", out)
     for option, value in (
         ("--speed", speed),
         ("--alpha-deg", alpha_deg),
@@ -480,7 +474,9 @@ def plan(
             raise CommandError(err.message, err.code) from None
     m = load(mission, {})
     for option, path in (("--out", out), ("--log", log), ("--figure", figure)):
-        _writable_file(option, path)
+        check_output(option, path)
+    if figure is not None and figure.suffix.lower() not in FIGURE_SUFFIXES:
+        raise CommandError(f"--figure {figure}: give a {', '.join(FIGURE_SUFFIXES)} file name")
     from . import runtime
 
     runtime.init(arch, "f32", threads)

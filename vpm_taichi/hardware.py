@@ -166,21 +166,15 @@ class RelayLink:
         self.port = None
         return sent
 
-    def _drain(self, timeout: float) -> bool:
+    def _drain(self, timeout: float) -> None:
         """Wait up to `timeout` for the output to leave (not `flush`: tcdrain has no timeout,
-        and a wedged adapter would hold the exit forever). True when it left; a pyserial
-        URL that loops the bytes back (loop://) holds them until read and returns False."""
+        and a wedged adapter would hold the exit forever; loop:// holds its bytes until read)."""
         deadline = time.monotonic() + timeout
-        while True:
-            try:
-                waiting = self.port.out_waiting
-            except (AttributeError, NotImplementedError):  # a URL handler without it
-                return True
-            if not waiting:
-                return True
-            if time.monotonic() > deadline:
-                return False
-            time.sleep(0.001)
+        try:
+            while self.port.out_waiting and time.monotonic() < deadline:
+                time.sleep(0.001)
+        except (AttributeError, NotImplementedError):  # a URL handler without out_waiting
+            pass
 
     def _read(self, n: int) -> bytes:
         try:

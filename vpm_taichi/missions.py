@@ -365,7 +365,9 @@ class SitlSection(_Strict):
     truth_dt: Annotated[float, Field(gt=0, le=0.1)] = _WORLD.truth_dt
     # the truth's N_w,max (None: model.max_wake_particles); scaled with 1/truth_dt it keeps
     # the wake's time span, e.g. 240 at 2.5 ms (README "How converged the SITL truth is")
-    truth_max_wake_particles: Annotated[int, Field(ge=2, le=10000)] | None = None
+    truth_max_wake_particles: Annotated[int, Field(ge=2, le=10000)] | None = (
+        _WORLD.truth_max_wake_particles
+    )
     launch_std: Weights7 = _WORLD.launch_std
     mocap_noise_m: Annotated[float, Field(ge=0)] = _WORLD.mocap_noise_m
     mocap_noise_rad: Annotated[float, Field(ge=0)] = _WORLD.mocap_noise_rad
@@ -376,8 +378,7 @@ class SitlSection(_Strict):
 
     def config(self) -> WorldConfig:
         """The world's imperfections (`ideal` is already resolved into them)."""
-        d = self.model_dump(exclude={"ideal", "truth_max_wake_particles"})
-        return WorldConfig(**d, truth_max_wake=self.truth_max_wake_particles)
+        return WorldConfig(**self.model_dump(exclude={"ideal"}))
 
 
 class Mission(_Strict):
@@ -742,31 +743,20 @@ def physical_problems(m: Mission) -> list[str]:
         )
     speed = max(math.hypot(sim.initial_state[XDOT], sim.initial_state[ZDOT]), 1.0)
     dt = sim.dt
-    if rho > 0:
+    if rho > 0:  # the model's step, and the truth's, which must be as stable
         tau = g.mass / (rho * area * speed)
-        if dt > tau / 2:
-            out.append(
-                f"simulation.dt {dt:g} s is longer than {tau / 2:.3g} s, half the lift's "
-                f"damping time m/(ρ S_w U) at the launch speed {speed:.3g} m/s"
-            )
         omega = math.sqrt(rho * g.elevator_area * speed**2 * g.tail_arm / g.inertia)
-        if dt * omega > 1:
-            out.append(
-                f"simulation.dt {dt:g} s times the pitch frequency {omega:.3g} rad/s "
-                f"(ρ S_e U² l / I) is {dt * omega:.2g} > 1: the pitch integration diverges"
-            )
-    if rho > 0:  # the truth's own step must be as stable as the model's
-        truth_dt = m.sitl.truth_dt
-        if truth_dt > tau / 2:
-            out.append(
-                f"sitl.truth_dt {truth_dt:g} s is longer than {tau / 2:.3g} s, half the lift's "
-                f"damping time m/(ρ S_w U) at the launch speed {speed:.3g} m/s"
-            )
-        elif truth_dt * omega > 1:
-            out.append(
-                f"sitl.truth_dt {truth_dt:g} s times the pitch frequency {omega:.3g} rad/s "
-                f"(ρ S_e U² l / I) is {truth_dt * omega:.2g} > 1: the truth's pitch diverges"
-            )
+        for key, step in (("simulation.dt", dt), ("sitl.truth_dt", m.sitl.truth_dt)):
+            if step > tau / 2:
+                out.append(
+                    f"{key} {step:g} s is longer than {tau / 2:.3g} s, half the lift's "
+                    f"damping time m/(ρ S_w U) at the launch speed {speed:.3g} m/s"
+                )
+            if step * omega > 1:
+                out.append(
+                    f"{key} {step:g} s times the pitch frequency {omega:.3g} rad/s "
+                    f"(ρ S_e U² l / I) is {step * omega:.2g} > 1: the pitch integration diverges"
+                )
     truth_steps = m.planner.horizon_steps * dt / m.sitl.truth_dt
     if truth_steps > MAX_TRUTH_STEPS:
         out.append(

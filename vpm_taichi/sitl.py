@@ -35,7 +35,7 @@ class WorldConfig:
     sensor's noise [Pa]."""
 
     truth_dt: float = 0.005
-    truth_max_wake: int | None = None
+    truth_max_wake_particles: int | None = None
     launch_std: tuple[float, ...] = (0.02, 0.02, 0.02, 0.0, 0.15, 0.1, 0.1)
     mocap_noise_m: float = 5e-4
     mocap_noise_rad: float = 3e-3
@@ -164,10 +164,10 @@ class RingShot:
 
 
 def truth_simulator(setup: WorldSetup) -> Simulator:
-    """The truth's VPM: the model's settings at `truth_dt`, with `truth_max_wake` if set."""
-    s = setup.config
-    vpm = setup.vpm if s.truth_max_wake is None else replace(setup.vpm, max_wake=s.truth_max_wake)
-    return Simulator(setup.glider, vpm, s.truth_dt)
+    """The truth's VPM: the model's settings at `truth_dt`, its own N_w,max if set."""
+    n_w = setup.config.truth_max_wake_particles
+    vpm = setup.vpm if n_w is None else replace(setup.vpm, max_wake=n_w)
+    return Simulator(setup.glider, vpm, setup.config.truth_dt)
 
 
 class SimWorld:
