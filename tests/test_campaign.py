@@ -132,6 +132,22 @@ def test_without_the_extra_workers_says_how_to_install_it(tmp_path, monkeypatch)
         assert len(lines) == 1 and 'pip install -e ".[cluster]"' in lines[0], lines
 
 
+def test_an_unreachable_cluster_is_one_line_before_any_planning(tmp_path):
+    """Nobody listens at the address: `ray.init` alone would retry for ever."""
+    pytest.importorskip("ray")
+    m, out = _mission(tmp_path), tmp_path / "o"
+    for args in (
+        ["fly", "-m", m, "--fast", "--ray-address", "127.0.0.1:1", "--out", str(out)],
+        ["plan", "-m", m, "--sweep", "--ray-address", "127.0.0.1:1", "--out", f"{out}.npz"],
+    ):
+        res = CliRunner().invoke(app, args)
+        assert res.exit_code == 1, args
+        assert res.stderr.strip().splitlines()[-1] == (
+            "error: cannot reach the Ray cluster at 127.0.0.1:1: Connection refused"
+        )
+        assert "planning" not in res.stderr and not list(tmp_path.glob("o*"))
+
+
 def test_real_time_flights_are_never_distributed(tmp_path):
     res = CliRunner().invoke(app, ["fly", "-m", _mission(tmp_path), "--workers", "2"])
     assert res.exit_code == 2

@@ -134,6 +134,15 @@ def test_missing_serial_port_is_one_line_and_exit_1_before_planning(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+def test_lock_step_flights_are_refused_on_hardware(tmp_path):
+    """--fast replans inside the control loop: on a real glider the relay would go to
+    failsafe while a replan ran."""
+    mission = _hardware_mission(tmp_path, "/dev/ttyNOPE")
+    res = CliRunner().invoke(app, ["fly", "-m", str(mission), "--fast"])
+    assert res.exit_code == 2
+    assert res.stderr.strip() == "error: --fast (lock-step) flights are for backend: sim"
+
+
 def test_unreachable_mocap_times_out_with_one_line(tmp_path):
     """A relay on a pty answers; the mocap server (a silent loopback socket) never streams."""
     script = textwrap.dedent(f"""
@@ -307,7 +316,7 @@ def test_nan_mocap_pose_is_its_own_abort_reason(tmp_path):
     m = _mission("perch.yaml", backend="hardware")
     sim = scenarios.simulator_for(m)
     plan = flight.offline_plan(m, perching.PerchPlanner(sim, m.perch_settings()))
-    log = flight.fly(m, plan=plan, link=link, mocap=mocap, fast=True)
+    log = flight.fly(m, plan=plan, link=link, mocap=mocap, fast=False)
     assert log.aborted.startswith("mocap pose not finite on the launcher: x = nan m")
     assert log.fatal and log.neutral_sent and not log.t
     dec = FrameDecoder()
@@ -428,3 +437,91 @@ def test_the_truths_open_loop_flight_lasts_the_plan_whatever_its_step():
         fine = parse_mission({"sitl": {"truth_dt": truth_dt}})
         ends[truth_dt] = fly_open_loop(fine.world_setup(), u, 0.01, None)
     assert np.hypot(*(ends[0.003][:2] - ends[0.0025][:2])) < 0.05, ends
+
+
+class ScriptedMocap:
+    """A `motioncapture` backend (waitForNextFrame, rigidBodies) at 120 Hz: the glider sits
+    on the launcher until `launch(wait)`, then flies the (x, z, θ) rows of `path` (one per
+    dt); `fail_after` frames in, the stream dies as a reset socket does."""
+
+    def __init__(self, path, dt, fail_after=None):
+        self.path, self.dt, self.fail_after = path, dt, fail_after
+        self.t_launch = math.inf
+        self.frames = 0
+        self.rigidBodies = {}
+
+    def launch(self, wait=0.2):
+        import time
+
+        self.t_launch = time.monotonic() + wait
+
+    def waitForNextFrame(self):
+        import time
+        from types import SimpleNamespace
+
+        time.sleep(1 / 120)
+        self.frames += 1
+        if self.fail_after is not None and self.frames > self.fail_after:
+            raise RuntimeError("Connection reset by peer")
+        s = (time.monotonic() - self.t_launch) / self.dt
+        i = min(max(s, 0.0), len(self.path) - 1.001)
+        a, w = int(i), i - int(i)
+        x, z, th = (1 - w) * self.path[a, :3] + w * self.path[a + 1, :3]
+        rot = SimpleNamespace(w=math.cos(-th / 2), x=0.0, y=math.sin(-th / 2), z=0.0)
+        self.rigidBodies = {"glider": SimpleNamespace(position=(x, 0.0, z), rotation=rot)}
+
+
+def _pty_relay():
+    """A relay on a pty: READY, then it takes whatever the PC sends."""
+    from vpm_taichi.hardware import RelayConfig, RelayLink
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    port = serial.Serial(os.ttyname(slave), timeout=0.05)  # opening flushes: READY after
+    os.write(master, b"READY vpm-relay 1\r\n")
+    link = RelayLink(RelayConfig(port=os.ttyname(slave), ready_timeout_s=2.0), port=port)
+    link.open()
+    return link, master, slave
+
+
+def test_hardware_flight_estimates_the_glider_it_tracks():
+    """Real time on hardware (a pty relay, a scripted mocap stream flying the plan's path):
+    after arming on the launcher's clock, the estimate follows the poses the whole flight
+    (it froze at the launch state when the launcher's stamps were kept), and the reported
+    final error is the last pose's."""
+    from vpm_taichi import runtime
+    from vpm_taichi.hardware import MocapClient, MocapConfig
+
+    runtime.init("cpu", "f32", 1)  # as `vpm fly`: the planner process plans in f32
+    m = _mission("perch.yaml", backend="hardware")
+    sim = scenarios.simulator_for(m)
+    plan = flight.offline_plan(m, perching.PerchPlanner(sim, m.perch_settings()))
+    link, master, slave = _pty_relay()
+    mocap = MocapClient(MocapConfig(system="mock"))
+    stream = ScriptedMocap(plan.x_nominal, sim.dt)
+    mocap.attach(stream, timeout=1.0)
+    try:
+        log = flight.fly(
+            m, plan=plan, link=link, mocap=mocap, fast=False, on_armed=lambda _: stream.launch()
+        )
+    finally:
+        os.close(master)
+        os.close(slave)
+    est, poses = np.array(log.estimate), np.array(log.mocap)
+    assert log.aborted is None and len(est) > 60, log.aborted  # ~90 ticks at 120 Hz
+    assert abs(est[-1, 0] - poses[-1, 1]) < 0.05 and abs(est[-1, 1] - poses[-1, 2]) < 0.05
+    assert est[-1, 0] - est[0, 0] > 2.0  # it flew, in the estimate too
+    last = math.hypot(poses[-1, 1] - log.target[0], poses[-1, 2] - log.target[1])
+    assert log.final_error == pytest.approx(last, abs=0.05)
+
+
+def test_a_mocap_stream_that_dies_mid_flight_is_named():
+    """The backend's wait raises (OptiTrack's boost socket reset): no thread traceback, and
+    the flight ends saying the stream was lost, not that the rigid body went missing."""
+    from vpm_taichi.hardware import HardwareError, MocapClient, MocapConfig
+
+    mocap = MocapClient(MocapConfig(system="mock"))
+    mocap.attach(ScriptedMocap(np.zeros((2, 7)), 0.01, fail_after=3), timeout=1.0)
+    with pytest.raises(HardwareError, match=r"stream lost \(Connection reset by peer\)$"):
+        for _ in range(10):
+            mocap.next_pose(timeout=0.2)

@@ -171,6 +171,34 @@ def test_pressure_trigger_is_armed_at_launch_by_readings_before_it():
     assert [t for t, p in flight if cold.update(t, p)] == [pytest.approx(0.10)]
 
 
+def test_pressure_readings_that_arrive_together_each_count_one_relay_period():
+    """A burst read at one stamp (the serial buffer's backlog) moves the baseline as the same
+    readings 10 ms apart would; with no step it stayed at the oldest reading, and a slow
+    drift of 3 Pa/s then fired the trigger on the launcher."""
+    drift = [100.0 + 0.03 * i for i in range(600)]  # 6 s at 100 Hz
+    burst, spaced = PressureTrigger(15.0, 1.0), PressureTrigger(15.0, 1.0)
+    assert not any(burst.update(5.0, p) for p in drift)
+    assert not any(spaced.update(0.01 * i, p) for i, p in enumerate(drift))
+    assert burst.baseline == pytest.approx(spaced.baseline, abs=1e-9)
+    assert burst.baseline > 110.0  # it followed the drift (from 100 to 118 Pa)
+
+
+def test_discard_input_drops_readings_queued_before_arming():
+    dev = FakeRelay(pressures=(7.0,) * 50)
+    dev.start()
+    link = RelayLink(RelayConfig(port=dev.path, ready_timeout_s=2.0))
+    link.open()
+    time.sleep(0.2)  # the 50 readings wait in the port's input
+    link.discard_input()
+    os.write(dev.master, encode_pressure(42.0, 0))
+    deadline, got = time.monotonic() + 2.0, []
+    while not got and time.monotonic() < deadline:
+        got = link.pressures()
+    assert got == [42.0]
+    link.close()
+    dev.unplug()
+
+
 def test_mocap_mock_backend_pose_and_axis_mapping():
     half = math.radians(30) / 2  # 30° nose-up about the mocap's -y (x forward, z up)
     body = f"glider(1.5,0.2,-0.4,{math.cos(half)},0,{-math.sin(half)},0)"

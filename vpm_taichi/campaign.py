@@ -125,6 +125,8 @@ class RayPool:
         precision: str = "f32",
     ) -> None:
         ray = import_ray()
+        if address is not None:
+            _probe_cluster(address)
         self.ray, self.retries = ray, retries
         self._started = not ray.is_initialized()
         if self._started:
@@ -190,6 +192,27 @@ class RayPool:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+#: Seconds to wait for a Ray cluster's head to accept a connection.
+PROBE_TIMEOUT_S = 5.0
+
+
+def _probe_cluster(address: str) -> None:
+    """CampaignError unless the head at `address` ("host:port" or "ray://host:port") accepts
+    a TCP connection: `ray.init` retries an address nobody listens on for ever."""
+    import socket
+
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not port.isdigit():
+        if address == "auto":  # Ray finds the local cluster, or says there is none
+            return
+        raise CampaignError(f"--ray-address {address}: give host:port (or ray://host:port)", 2)
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=PROBE_TIMEOUT_S).close()
+    except OSError as err:
+        why = err.strerror or type(err).__name__
+        raise CampaignError(f"cannot reach the Ray cluster at {address}: {why}") from None
 
 
 def _last_line(err: BaseException) -> str:

@@ -482,108 +482,115 @@ def plan(
     runtime.init(arch, "f32", threads)
     from . import perching, recording, scenarios
 
-    sim = scenarios.simulator_for(m)
-    planner = perching.PerchPlanner(sim, m.perch_settings())
-    x0 = np.asarray(m.simulation.initial_state, float)
-    base = sim.initial_state(x0)
-    ring = perching.ring_from(m.disturbance, sim.dt)
-    n = m.planner.horizon_steps
-    mean0 = scenarios.elevator_rates(m.simulation.elevator_rate_schedule, n, sim.dt)
-    its = iterations or m.planner.offline_iterations
-    result = planner.plan(base, mean0, ring, iterations=its)
-    last = result.mppi.iterations[-1]
-    sample_traj = planner.rollouts(base, last.samples, ring).traj
-    stamp = run_stamp()
-    out = out or LOG_DIR / f"plan-{stamp}.npz"
-    if out.suffix != ".npz":  # NumPy adds it; the path printed must be the one written
-        out = out.with_name(out.name + ".npz")
-    log = log or LOG_DIR / f"plan-{stamp}.rrd"
+    # The cluster is joined before planning: a wrong --ray-address costs no planning time.
+    pool = _open_pool(workers, ray_address) if distributed else None
     try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        result.save(out)
-        rec = recording.open_recording(log)
-    except OSError as err:
-        raise CommandError(f"cannot write {err.filename}: {err.strerror}", 1) from None
-    recording.log_plan(rec, result, sample_traj, last.costs, sim.glider_params, sim.layout)
+        sim = scenarios.simulator_for(m)
+        planner = perching.PerchPlanner(sim, m.perch_settings())
+        x0 = np.asarray(m.simulation.initial_state, float)
+        base = sim.initial_state(x0)
+        ring = perching.ring_from(m.disturbance, sim.dt)
+        n = m.planner.horizon_steps
+        mean0 = scenarios.elevator_rates(m.simulation.elevator_rate_schedule, n, sim.dt)
+        its = iterations or m.planner.offline_iterations
+        result = planner.plan(base, mean0, ring, iterations=its)
+        last = result.mppi.iterations[-1]
+        sample_traj = planner.rollouts(base, last.samples, ring).traj
+        stamp = run_stamp()
+        out = out or LOG_DIR / f"plan-{stamp}.npz"
+        if out.suffix != ".npz":  # NumPy adds it; the path printed must be the one written
+            out = out.with_name(out.name + ".npz")
+        log = log or LOG_DIR / f"plan-{stamp}.rrd"
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            result.save(out)
+            rec = recording.open_recording(log)
+        except OSError as err:
+            raise CommandError(f"cannot write {err.filename}: {err.strerror}", 1) from None
+        recording.log_plan(rec, result, sample_traj, last.costs, sim.glider_params, sim.layout)
 
-    t = result.timings
-    err = result.final_error(planner.target)
-    hist = result.cost_history
-    k = planner.settings.mppi.samples
-    xf = np.array(err["final_state"])
-    lines = [
-        f"MPPI: {its} iterations x {k} samples x {n} steps in {t['mppi_s']:.2f} s "
-        f"({1e3 * t['mppi_s'] / its:.0f} ms per iteration)",
-        "terminal cost J per iteration: "
-        + " ".join(f"{c:.3g}" for c in hist[:: max(1, len(hist) // 12)])
-        + f" ... {hist[-1]:.3g}",
-        "nominal final state [x, z, θ, φ, ẋ, ż, θ̇] = "
-        + np.array2string(xf, precision=3, separator=", ")
-        + f"; position error {100 * err['position_m']:.1f} cm, pitch error "
-        f"{math.degrees(err['pitch_rad']):+.1f}° (x_d = "
-        + np.array2string(planner.target, precision=3, separator=", ")
-        + ")",
-        f"policy: {planner.settings.policy.samples} rollouts {1e3 * t['fit_rollouts_s']:.1f} ms, "
-        f"least-squares fit {1e3 * t['fit_s']:.1f} ms, Riccati {1e3 * t['riccati_s']:.1f} ms; "
-        f"fit residual (RMS acceleration) median {np.median(result.fit_residual):.3g}",
-    ]
-    record = {
-        "mission": mission,
-        "iterations": its,
-        "cost_history": hist,
-        "final_error": err,
-        "timings_s": t,
-        "plan": str(out),
-        "log": str(log),
-    }
-    if sweep:
-        fd = planner.fd_model(base, result.x_nominal, result.u_nominal, ring)
-        fd_gains = planner.gains(fd)
-        grids = []
-        for spec, span in slices:
-            lo, hi = span or spec.default_range(float(result.x_nominal[0, spec.index]))
-            grids.append((spec, lo, hi, np.linspace(lo, hi, sweep_points)))
-        if distributed:
-            items = [(spec.name, values) for spec, _, _, values in grids]
-            sweeps = _sweep_distributed(m, result, fd_gains, items, workers, ray_address)
-        else:
-            sweeps = [
-                perching.sweep_initial_state(
-                    planner, base, result, fd_gains, spec.name, values, ring
-                )
-                for spec, _, _, values in grids
-            ]
-        from . import figures
+        t = result.timings
+        err = result.final_error(planner.target)
+        hist = result.cost_history
+        k = planner.settings.mppi.samples
+        xf = np.array(err["final_state"])
+        lines = [
+            f"MPPI: {its} iterations x {k} samples x {n} steps in {t['mppi_s']:.2f} s "
+            f"({1e3 * t['mppi_s'] / its:.0f} ms per iteration)",
+            "terminal cost J per iteration: "
+            + " ".join(f"{c:.3g}" for c in hist[:: max(1, len(hist) // 12)])
+            + f" ... {hist[-1]:.3g}",
+            "nominal final state [x, z, θ, φ, ẋ, ż, θ̇] = "
+            + np.array2string(xf, precision=3, separator=", ")
+            + f"; position error {100 * err['position_m']:.1f} cm, pitch error "
+            f"{math.degrees(err['pitch_rad']):+.1f}° (x_d = "
+            + np.array2string(planner.target, precision=3, separator=", ")
+            + ")",
+            f"policy: {planner.settings.policy.samples} rollouts "
+            f"{1e3 * t['fit_rollouts_s']:.1f} ms, least-squares fit {1e3 * t['fit_s']:.1f} ms, "
+            f"Riccati {1e3 * t['riccati_s']:.1f} ms; "
+            f"fit residual (RMS acceleration) median {np.median(result.fit_residual):.3g}",
+        ]
+        record = {
+            "mission": mission,
+            "iterations": its,
+            "cost_history": hist,
+            "final_error": err,
+            "timings_s": t,
+            "plan": str(out),
+            "log": str(log),
+        }
+        if sweep:
+            fd = planner.fd_model(base, result.x_nominal, result.u_nominal, ring)
+            fd_gains = planner.gains(fd)
+            grids = []
+            for spec, span in slices:
+                lo, hi = span or spec.default_range(float(result.x_nominal[0, spec.index]))
+                grids.append((spec, lo, hi, np.linspace(lo, hi, sweep_points)))
+            if distributed:
+                items = [(spec.name, values) for spec, _, _, values in grids]
+                sweeps = _sweep_distributed(pool, m, result, fd_gains, items)
+            else:
+                sweeps = [
+                    perching.sweep_initial_state(
+                        planner, base, result, fd_gains, spec.name, values, ring
+                    )
+                    for spec, _, _, values in grids
+                ]
+            from . import figures
 
-        summaries = []
-        for (spec, lo, hi, _), sw in zip(grids, sweeps, strict=True):
-            recording.log_sweep(rec, sw)
-            fig = _sweep_figure_path(figure, stamp, spec.name, len(grids))
-            figures.sweep_figure(sw, fig)
-            lines.append(
-                f"sweep of initial {spec.symbol} over [{lo:g}, {hi:g}] {spec.unit} "
-                f"({sweep_points} points), closed loop:"
-            )
-            digits = 2 if spec.unit == "m/s" else 3
-
-            def span(roa, digits: int = digits, unit: str = spec.unit) -> str:
-                return f"[{roa[0]:.{digits}f}, {roa[1]:.{digits}f}] {unit}" if roa else "none"
-
-            for name in sw.cost:
+            summaries = []
+            for (spec, lo, hi, _), sw in zip(grids, sweeps, strict=True):
+                recording.log_sweep(rec, sw)
+                fig = _sweep_figure_path(figure, stamp, spec.name, len(grids))
+                figures.sweep_figure(sw, fig)
                 lines.append(
-                    f"  {name:>9}: median cost {np.median(sw.cost[name]):.3g}; region of "
-                    f"attraction for < 5 cm to x_d {span(sw.roa(name))}, to the nominal's end "
-                    f"{span(sw.roa(name, tracking=True))}"
+                    f"sweep of initial {spec.symbol} over [{lo:g}, {hi:g}] {spec.unit} "
+                    f"({sweep_points} points), closed loop:"
                 )
-            lines.append(f"figure: {fig}")
-            summaries.append((sw.summary(), str(fig)))
-        record["sweep"], record["figure"] = summaries[0]
-        if len(summaries) > 1:
-            record["sweeps"] = [sm for sm, _ in summaries]
-            record["figures"] = [f for _, f in summaries]
-    recording.close_recording(rec)
-    lines.append(f"plan: {out}\nlog: {log}\nopen it with: {rerun_command(log)}")
-    return PlanReport(record, lines)
+                digits = 2 if spec.unit == "m/s" else 3
+
+                def span(roa, digits: int = digits, unit: str = spec.unit) -> str:
+                    return f"[{roa[0]:.{digits}f}, {roa[1]:.{digits}f}] {unit}" if roa else "none"
+
+                for name in sw.cost:
+                    lines.append(
+                        f"  {name:>9}: median cost {np.median(sw.cost[name]):.3g}; region of "
+                        f"attraction for < 5 cm to x_d {span(sw.roa(name))}, to the nominal's end "
+                        f"{span(sw.roa(name, tracking=True))}"
+                    )
+                lines.append(f"figure: {fig}")
+                summaries.append((sw.summary(), str(fig)))
+            record["sweep"], record["figure"] = summaries[0]
+            if len(summaries) > 1:
+                record["sweeps"] = [sm for sm, _ in summaries]
+                record["figures"] = [f for _, f in summaries]
+        recording.close_recording(rec)
+        lines.append(f"plan: {out}\nlog: {log}\nopen it with: {rerun_command(log)}")
+        return PlanReport(record, lines)
+    finally:
+        if pool is not None:
+            pool.close()
 
 
 @dataclass
@@ -738,25 +745,20 @@ def _describe_chunk(item: tuple[str, np.ndarray]) -> str:
     return f"sweep chunk {spec.symbol}0 = {values[0]:.3f}..{values[-1]:.3f} {spec.unit}"
 
 
-def _sweep_distributed(m, plan, fd_gains, items, workers, address) -> list:
+def _sweep_distributed(pool, m, plan, fd_gains, items) -> list:
     """The sweeps' points, (state, values) per slice, in one chunk per worker per slice on
-    Ray; one perching.Sweep per slice, merged in order."""
-    from .campaign import CampaignError, RayPool, merge_sweeps, ordered, sweep_chunk, sweep_chunks
+    the Ray `pool`; one perching.Sweep per slice, merged in order."""
+    from .campaign import CampaignError, merge_sweeps, ordered, sweep_chunk, sweep_chunks
 
+    tasks = [
+        (k, (state, c))
+        for k, (state, values) in enumerate(items)
+        for c in sweep_chunks(values, pool.workers)
+    ]
     try:
-        with RayPool(workers, address) as pool:
-            tasks = [
-                (k, (state, c))
-                for k, (state, values) in enumerate(items)
-                for c in sweep_chunks(values, pool.workers)
-            ]
-            parts = ordered(
-                pool,
-                sweep_chunk,
-                (m, plan, fd_gains),
-                [t for _, t in tasks],
-                describe=_describe_chunk,
-            )
+        parts = ordered(
+            pool, sweep_chunk, (m, plan, fd_gains), [t for _, t in tasks], describe=_describe_chunk
+        )
     except CampaignError as err:
         raise CommandError(err.message, err.code) from None
     return [
@@ -809,6 +811,12 @@ def characterize(
 ) -> RingCharacterization:
     """Fire the mission's ring in SITL (at least 5 shots) and locate it at the trigger."""
     m = load(mission, {})
+    if m.backend == "hardware" and (trials > 1 or condition in ("all", "oracle")):
+        raise CommandError("--trials and --condition all/oracle are for backend: sim")
+    if m.backend == "hardware" and distributed:
+        raise CommandError("--workers and --ray-address are for backend: sim")
+    if m.backend == "hardware" and fast:  # its replans would run inside the control loop
+        raise CommandError("--fast (lock-step) flights are for backend: sim")
     from . import runtime
 
     runtime.init("cpu", "f32", None if fast else 1)
@@ -1017,6 +1025,12 @@ def fly(
                 f"--plan {plan_file}: made with dt = {plan0.dt:g} s over "
                 f"{len(plan0.u_nominal)} steps; mission {mission} flies dt = {dt:g} s over {steps}"
             )
+    if m.backend == "hardware" and (trials > 1 or condition in ("all", "oracle")):
+        raise CommandError("--trials and --condition all/oracle are for backend: sim")
+    if m.backend == "hardware" and distributed:
+        raise CommandError("--workers and --ray-address are for backend: sim")
+    if m.backend == "hardware" and fast:  # its replans would run inside the control loop
+        raise CommandError("--fast (lock-step) flights are for backend: sim")
     from . import runtime
 
     runtime.init("cpu", "f32", None if fast else 1)
@@ -1024,10 +1038,6 @@ def fly(
     from .controller import plan_is_finite
     from .hardware import HardwareError
 
-    if m.backend == "hardware" and (trials > 1 or condition in ("all", "oracle")):
-        raise CommandError("--trials and --condition all/oracle are for backend: sim")
-    if m.backend == "hardware" and distributed:
-        raise CommandError("--workers and --ray-address are for backend: sim")
     conds = (
         [*flight.CONDITIONS, flight.ORACLE]  # the paper's three, and the SITL diagnostic
         if condition == "all"
@@ -1036,73 +1046,79 @@ def fly(
     if any(c != "undisturbed" for c in conds) and m.disturbance is None:
         raise CommandError(f"condition {conds[-1]}: mission {mission} has no disturbance section")
     sim = scenarios.simulator_for(m)
-    hw: dict = {}
+    # The cluster is joined before planning: a wrong --ray-address costs no planning time.
+    pool = _open_pool(workers, ray_address) if distributed else None
     try:
-        if m.backend == "hardware":  # before planning: a missing port costs seconds
-            note("checking the relay and the motion capture ...")
-            try:
-                hw["link"], hw["mocap"] = flight.connect_hardware(m)
-            except HardwareError as err:
-                raise CommandError(f"cannot start the flight: {err}", 1) from None
-        if plan0 is None:
-            note("planning the perch before launch ...")
-            plan0 = flight.offline_plan(m, perching.PerchPlanner(sim, m.perch_settings()))
-            if not plan_is_finite(plan0):
-                raise CommandError(
-                    f"mission {mission}: the pre-launch plan is not finite (its rollouts "
-                    "diverge): check the glider and simulation sections"
-                )
-    except (KeyboardInterrupt, flight.FlightInterrupted) as err:
-        for part in hw.values():
-            part.close()
-        name = getattr(err, "signal_name", "Ctrl-C")
-        code = 130 if isinstance(err, KeyboardInterrupt) else 1
-        raise CommandError(f"interrupted ({name}) before launch: nothing was flown", code) from None
-
-    def record(c: str, i: int, log) -> None:
-        path = out_dir / f"{c}-{i:02d}.rrd"
+        hw: dict = {}
         try:
-            rec = recording.open_recording(path, blueprint=recording.flight_blueprint())
-            recording.log_flight(rec, log, sim.glider_params, sim.layout)
-            recording.close_recording(rec)
-        except (OSError, RuntimeError) as err:
-            why = getattr(err, "strerror", None) or err
-            raise CommandError(f"--out {out_dir}: cannot write ({why})", 1) from None
-        echo(_trial_line(c, i, seed + i, log, path))
+            if m.backend == "hardware":  # before planning: a missing port costs seconds
+                note("checking the relay and the motion capture ...")
+                try:
+                    hw["link"], hw["mocap"] = flight.connect_hardware(m)
+                except HardwareError as err:
+                    raise CommandError(f"cannot start the flight: {err}", 1) from None
+            if plan0 is None:
+                note("planning the perch before launch ...")
+                plan0 = flight.offline_plan(m, perching.PerchPlanner(sim, m.perch_settings()))
+                if not plan_is_finite(plan0):
+                    raise CommandError(
+                        f"mission {mission}: the pre-launch plan is not finite (its rollouts "
+                        "diverge): check the glider and simulation sections"
+                    )
+        except (KeyboardInterrupt, flight.FlightInterrupted) as err:
+            for part in hw.values():
+                part.close()
+            name = getattr(err, "signal_name", "Ctrl-C")
+            code = 130 if isinstance(err, KeyboardInterrupt) else 1
+            raise CommandError(
+                f"interrupted ({name}) before launch: nothing was flown", code
+            ) from None
 
-    results: dict[str, list] = {c: [] for c in conds}
-    failure = None
-    if distributed:
-        flown = _fly_distributed(
-            m, plan0, conds, trials, seed, workers, ray_address, record, progress
-        )
-    for c in conds:
-        for i in range(trials):
-            if distributed:
-                log = flown[c, i]
-            else:
-                log = flight.fly(
-                    m,
-                    condition=c,
-                    seed=seed + i,
-                    fast=fast,
-                    plan=plan0,
-                    threads=threads,
-                    link=hw.get("link"),
-                    mocap=hw.get("mocap"),
-                    on_armed=note,
-                )
-                record(c, i, log)
-                if progress is not None and fast:
-                    progress(conds.index(c) * trials + i + 1, len(conds) * trials)
-            results[c].append(log)
-            if log.aborted and (log.fatal or m.backend == "hardware"):
-                failure = log
+        def record(c: str, i: int, log) -> None:
+            path = out_dir / f"{c}-{i:02d}.rrd"
+            try:
+                rec = recording.open_recording(path, blueprint=recording.flight_blueprint())
+                recording.log_flight(rec, log, sim.glider_params, sim.layout)
+                recording.close_recording(rec)
+            except (OSError, RuntimeError) as err:
+                why = getattr(err, "strerror", None) or err
+                raise CommandError(f"--out {out_dir}: cannot write ({why})", 1) from None
+            echo(_trial_line(c, i, seed + i, log, path))
+
+        results: dict[str, list] = {c: [] for c in conds}
+        failure = None
+        if distributed:
+            flown = _fly_distributed(pool, m, plan0, conds, trials, seed, record, progress)
+        for c in conds:
+            for i in range(trials):
+                if distributed:
+                    log = flown[c, i]
+                else:
+                    log = flight.fly(
+                        m,
+                        condition=c,
+                        seed=seed + i,
+                        fast=fast,
+                        plan=plan0,
+                        threads=threads,
+                        link=hw.get("link"),
+                        mocap=hw.get("mocap"),
+                        on_armed=note,
+                    )
+                    record(c, i, log)
+                    if progress is not None and fast:
+                        progress(conds.index(c) * trials + i + 1, len(conds) * trials)
+                results[c].append(log)
+                if log.aborted and (log.fatal or m.backend == "hardware"):
+                    failure = log
+                    break
+                if log.aborted:
+                    echo(f"{'':>13} trial {i:2d} aborted: {log.aborted}")
+            if failure:
                 break
-            if log.aborted:
-                echo(f"{'':>13} trial {i:2d} aborted: {log.aborted}")
-        if failure:
-            break
+    finally:
+        if pool is not None:
+            pool.close()
     figs = None
     if not failure:
         target = np.asarray(m.planner.target_state)
@@ -1110,31 +1126,40 @@ def fly(
     return FlyReport(mission, fast, trials, results, out_dir, figs, failure)
 
 
+def _open_pool(workers: int | None, address: str | None):
+    """campaign.RayPool(workers, address), or its failure as a CommandError."""
+    from .campaign import CampaignError, RayPool
+
+    try:
+        return RayPool(workers, address)
+    except CampaignError as err:
+        raise CommandError(err.message, err.code) from None
+
+
 def _fly_distributed(
-    m, plan0, conds: list[str], trials: int, seed: int, workers, address, record, progress
+    pool, m, plan0, conds: list[str], trials: int, seed: int, record, progress
 ) -> dict[tuple[str, int], Any]:
-    """Every (condition, trial) flown on Ray; each recorded (log file, trial line) as it
-    comes back. {(condition, i): flight.FlightLog}; a lost trial is a CommandError."""
-    from .campaign import CampaignError, RayPool, fly_trial
+    """Every (condition, trial) flown on the Ray `pool`; each recorded (log file, trial line)
+    as it comes back. {(condition, i): flight.FlightLog}; a lost trial is a CommandError."""
+    from .campaign import CampaignError, fly_trial
 
     items = [(c, seed + i) for c in conds for i in range(trials)]
     flown: dict[tuple[str, int], Any] = {}
     try:
-        with RayPool(workers, address) as pool:
-            for k, (j, log) in enumerate(
-                pool.map(
-                    fly_trial,
-                    (m, plan0),
-                    items,
-                    describe=lambda it: f"trial {it[0]} seed {it[1]}",
-                ),
-                1,
-            ):
-                c, s = items[j]
-                flown[c, s - seed] = log
-                record(c, s - seed, log)
-                if progress is not None:
-                    progress(k, len(items))
+        for k, (j, log) in enumerate(
+            pool.map(
+                fly_trial,
+                (m, plan0),
+                items,
+                describe=lambda it: f"trial {it[0]} seed {it[1]}",
+            ),
+            1,
+        ):
+            c, s = items[j]
+            flown[c, s - seed] = log
+            record(c, s - seed, log)
+            if progress is not None:
+                progress(k, len(items))
     except CampaignError as err:
         raise CommandError(
             f"{err.message} ({len(flown)} of {len(items)} flown)", err.code

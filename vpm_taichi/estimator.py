@@ -59,6 +59,11 @@ class ServoModel:
     def command(self, t: float, phi_cmd: float) -> None:
         self.commands.append((t, phi_cmd))
 
+    def shift_clock(self, dt: float) -> None:
+        if self.t is not None:
+            self.t += dt
+        self.commands = deque((t + dt, phi) for t, phi in self.commands)
+
     def advance(self, t: float) -> float:
         """Move over (self.t, t], switching targets exactly when each command takes effect."""
         if self.t is None:
@@ -102,6 +107,16 @@ class StateEstimator:
 
     def command(self, t: float, phi_cmd: float) -> None:
         self.servo.command(t, phi_cmd)
+
+    def shift_clock(self, dt: float) -> None:
+        """Move every stamp by dt [s]: the estimate tracked on the launcher's clock carries
+        on with the flight's (t = 0 at launch), whose poses would otherwise all look older
+        than the last one and be ignored."""
+        for ax in self.axes:
+            ax.t += dt
+        self.servo.shift_clock(dt)
+        if self.t is not None:
+            self.t += dt
 
     def state(self) -> np.ndarray:
         """x_g now: the tracked pose extrapolated over the mocap latency."""

@@ -175,6 +175,8 @@ def fly(
     rng = np.random.default_rng(seed)
     if condition == ORACLE and m.backend != "sim":
         raise ValueError("condition oracle needs backend: sim (it reads the simulated ring)")
+    if fast and m.backend != "sim":  # lock-step replans would stall the real control loop
+        raise ValueError("fast (lock-step) flights need backend: sim")
     world = None
     if m.backend == "sim":
         world = SimWorld(m.world_setup(), rng, disturbed=condition != "undisturbed")
@@ -290,8 +292,8 @@ class _Flight:
         if self.world is None:
             t0 = _wait_for_launch(self.mocap, self.est, self.cfg, self.link, self.trigger, on_armed)
             t0_wall = time.perf_counter()  # the loop's pace counts from the launch
-            if self.trigger.fired_at is not None:
-                self.trigger.fired_at -= t0  # on the flight's clock
+            self.est.shift_clock(-t0)  # onto the flight's clock (t = 0 at launch)
+            self.trigger.shift_clock(-t0)
         else:
             t0 = 0.0
             self.settle_sensor()
@@ -522,6 +524,7 @@ def _wait_for_launch(
     readings meanwhile set the trigger's baseline (and may hear a ring fired early). A pose
     that is not finite is a HardwareError here (a NaN ẋ would never exceed it: armed forever)."""
     first = None
+    link.discard_input()  # the readings queued while the PC planned are stale
     while True:
         pose = mocap.next_pose(timeout=max(cfg.stale_mocap_s, 1.0))
         for p in link.pressures():

@@ -146,6 +146,16 @@ class RelayLink:
                 self.malformed += 1
         return out
 
+    def discard_input(self) -> None:
+        """Drop what the relay sent so far (readings queued while the PC planned: stamped
+        all at once, they would set the trigger's baseline to a stale value)."""
+        self._pending = []
+        self.decoder = FrameDecoder()
+        try:
+            self.port.reset_input_buffer()
+        except (serial.SerialException, OSError) as err:
+            raise HardwareError(f"serial port {self.config.port}: lost ({_why(err)})") from None
+
     def close(self) -> bool:
         """Neutral first (best effort: a lost port cannot take it), then close. True when
         the neutral frame was written (a frame cut by an interrupt before it is harmless: the
@@ -184,14 +194,25 @@ class RelayLink:
             raise HardwareError(f"serial port {self.config.port}: lost ({_why(err)})") from None
 
 
+#: The relay reports a pressure reading every 10 ms (firmware/relay/relay.ino `loop`).
+PRESSURE_PERIOD_S = 0.01
+
+
 class PressureTrigger:
     """Fires once when the pressure rises `threshold` [Pa] over a running baseline.
 
     The baseline is an exponential average with time constant `tau` [s], frozen once fired.
+    Readings that arrive together (one stamp) each count as one relay period.
     """
 
-    def __init__(self, threshold: float = 15.0, tau: float = 1.0, warmup: int = 10) -> None:
-        self.threshold, self.tau, self.warmup = threshold, tau, warmup
+    def __init__(
+        self,
+        threshold: float = 15.0,
+        tau: float = 1.0,
+        warmup: int = 10,
+        period: float = PRESSURE_PERIOD_S,
+    ) -> None:
+        self.threshold, self.tau, self.warmup, self.period = threshold, tau, warmup, period
         self.baseline: float | None = None
         self.count = 0
         self.fired_at: float | None = None
@@ -207,10 +228,18 @@ class PressureTrigger:
         if self.count > self.warmup and pascal - self.baseline > self.threshold:
             self.fired_at = t
             return True
-        a = 1.0 - math.exp(-max(t - self._last_t, 0.0) / self.tau)
+        dt = t - self._last_t
+        a = 1.0 - math.exp(-(dt if dt > 0.0 else self.period) / self.tau)
         self.baseline += a * (pascal - self.baseline)
         self._last_t = t
         return False
+
+    def shift_clock(self, dt: float) -> None:
+        """Move its stamps by dt [s] (to the flight's clock, t = 0 at launch)."""
+        if self._last_t is not None:
+            self._last_t += dt
+        if self.fired_at is not None:
+            self.fired_at += dt
 
 
 @dataclass(frozen=True)
@@ -267,6 +296,7 @@ class MocapClient:
         self.mc = None
         self._queue: queue.Queue[Pose] = queue.Queue(maxsize=64)
         self._stop = threading.Event()
+        self._error: BaseException | None = None  # what ended the reader thread
         self.where = f"mocap {config.system} at {config.host}"
 
     def connect(self) -> None:
@@ -295,28 +325,34 @@ class MocapClient:
             raise HardwareError(f"{self.where}: no answer within {cfg.connect_timeout_s} s")
         if "err" in box:
             raise HardwareError(f"{self.where}: cannot connect ({_why(box['err'])})")
-        self.mc = box["mc"]
+        self.attach(box["mc"], max(cfg.connect_timeout_s - (time.monotonic() - t0), 0.0))
+
+    def attach(self, mc, timeout: float) -> None:
+        """Start the reader on a connected backend `mc` (`motioncapture`'s interface:
+        waitForNextFrame(), rigidBodies) and wait up to `timeout` [s] for its first frame."""
+        self.mc = mc
         self._thread = threading.Thread(target=self._reader, daemon=True)
         self._thread.start()
-        left = max(cfg.connect_timeout_s - (time.monotonic() - t0), 0.0)
-        first = self.next_pose(timeout=left)
-        self._queue.put(first)
+        self._queue.put(self.next_pose(timeout=timeout))
 
     def _reader(self) -> None:
         name = self.config.rigid_body
-        while not self._stop.is_set():
-            self.mc.waitForNextFrame()
-            t = time.monotonic()
-            bodies = self.mc.rigidBodies
-            if name not in bodies:
-                time.sleep(0.001)
-                continue
-            rb = bodies[name]
-            q = rb.rotation
-            x, z, th = self.pose(np.asarray(rb.position, float), (q.w, q.x, q.y, q.z))
-            if self._queue.full():
-                self._queue.get_nowait()
-            self._queue.put(Pose(t, x, z, th))
+        try:
+            while not self._stop.is_set():
+                self.mc.waitForNextFrame()
+                t = time.monotonic()
+                bodies = self.mc.rigidBodies
+                if name not in bodies:
+                    time.sleep(0.001)
+                    continue
+                rb = bodies[name]
+                q = rb.rotation
+                x, z, th = self.pose(np.asarray(rb.position, float), (q.w, q.x, q.y, q.z))
+                if self._queue.full():
+                    self._queue.get_nowait()
+                self._queue.put(Pose(t, x, z, th))
+        except Exception as err:  # noqa: BLE001 - the backend's (e.g. a reset connection)
+            self._error = err  # `next_pose` names it when the poses stop
 
     def pose(self, position: np.ndarray, rotation: tuple[float, float, float, float]) -> tuple:
         """(x, z, θ) from a mocap position and (w, x, y, z) rotation."""
@@ -332,6 +368,8 @@ class MocapClient:
         try:
             return self._queue.get(timeout=timeout)
         except queue.Empty:
+            if self._error is not None:
+                raise HardwareError(f"{self.where}: stream lost ({_why(self._error)})") from None
             raise HardwareError(
                 f"{self.where}: no frame of rigid body {self.config.rigid_body!r} "
                 f"within {timeout:.2f} s"
