@@ -129,6 +129,43 @@ def test_truncated_plan_file_is_one_line(tmp_path):
     assert "not a plan file (not an .npz" in _one_line_error(res)
 
 
+@pytest.mark.parametrize(
+    "defect, message",
+    [
+        ({"gains": np.zeros(3)}, "its gains has shape (3,), not (3, 7)"),
+        ({"x_nominal": np.zeros((4, 3))}, "its x_nominal has shape (4, 3), not (4, 7)"),
+        ({"x_nominal": np.full((4, 7), "a")}, "its x_nominal is not numeric (<U1)"),
+        ({"dt": 1e-300}, "time step 1e-300 is not a plan's"),
+        ({"delay_steps": 3}, "its delay of 3 steps does not fit its 3 steps"),
+        ({"meta": "[1, 2]"}, "not a readable plan file"),
+        ({"meta": '{"dt": 0.01, "delay_steps": null}'}, "not a readable plan file"),
+    ],
+)
+def test_a_plan_file_unfit_to_fly_is_refused_before_launch(tmp_path, defect, message):
+    """Each used to pass the load and fail later; a gain of the wrong shape did so after the
+    launch, in the control loop, and lost the flight's log."""
+    import json
+
+    from vpm_taichi.perching import Plan
+
+    parts = {"dt": 0.01, "x_nominal": np.zeros((4, 7)), "gains": np.zeros((3, 7))}
+    parts |= {k: v for k, v in defect.items() if k in ("dt", "x_nominal", "gains")}
+    plan = Plan(
+        parts["dt"], parts["x_nominal"], np.zeros(3), parts["gains"], np.zeros(3), [1.0], {}, {}
+    )
+    plan.delay_steps = defect.get("delay_steps", 0)
+    path = tmp_path / "p.npz"
+    plan.save(path)
+    if "meta" in defect:  # the JSON metadata rewritten
+        with np.load(path) as f:
+            arrays = {k: f[k] for k in f.files}
+        np.savez(path, **(arrays | {"meta": np.array(defect["meta"])}))
+        json.loads(defect["meta"])  # valid JSON, just not a plan's
+    res = runner.invoke(app, ["simulate", "--plan", str(path), "--out", str(tmp_path / "x.rrd")])
+    assert message in _one_line_error(res)
+    assert not (tmp_path / "x.rrd").exists()
+
+
 def test_the_error_names_the_option_at_fault():
     res = runner.invoke(app, ["simulate", "--steps", "0", "--dt", "0.01"])
     assert _one_line_error(res).startswith("error: option --steps 0: simulation.steps:")

@@ -80,14 +80,48 @@ def load_plan(path: Path):
         raise CommandError(f"--plan {path}: not a plan file (not an .npz that vpm plan wrote)")
     try:
         plan = Plan.load(path)
-    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as err:
+    except (
+        OSError,
+        KeyError,
+        ValueError,
+        TypeError,  # its metadata is not a mapping, or holds the wrong types
+        AttributeError,
+        EOFError,
+        zipfile.BadZipFile,
+    ) as err:
         why = str(err)[:80] or type(err).__name__
         raise CommandError(f"--plan {path}: not a readable plan file ({why})") from None
-    if not all(np.isfinite(a).all() for a in (plan.x_nominal, plan.u_nominal, plan.gains)):
-        raise CommandError(f"--plan {path}: its nominal or gains are not finite")
-    if not (isinstance(plan.dt, (int, float)) and 0 < plan.dt <= 0.1):
-        raise CommandError(f"--plan {path}: time step {plan.dt!r} is not a plan's")
+    why = _plan_defect(plan)
+    if why is not None:
+        raise CommandError(f"--plan {path}: {why}")
     return plan
+
+
+def _plan_defect(plan) -> str | None:
+    """What makes `plan` unfit to fly (a shape, a type, a value), or None. Checked before
+    launch: a gain of the wrong shape would otherwise fail in the air."""
+    from .glider import NX
+
+    n = plan.u_nominal.shape[0] if plan.u_nominal.ndim == 1 else -1
+    shapes = {
+        "u_nominal": (plan.u_nominal, (n,)),
+        "x_nominal": (plan.x_nominal, (n + 1, NX)),
+        "gains": (plan.gains, (n, NX)),
+    }
+    if plan.A is not None:
+        shapes |= {"A": (plan.A, (n, NX, NX)), "B": (plan.B, (n, NX, 1))}
+    for name, (a, shape) in shapes.items():
+        if not np.issubdtype(a.dtype, np.number):
+            return f"its {name} is not numeric ({a.dtype})"
+        if n < 1 or a.shape != shape:
+            return f"its {name} has shape {a.shape}, not {shape} (N = len(u_nominal))"
+        if not np.isfinite(a).all():
+            return f"its {name} is not finite"
+    if not (isinstance(plan.dt, (int, float)) and 1e-4 <= plan.dt <= 0.1):
+        return f"time step {plan.dt!r} is not a plan's (1e-4 to 0.1 s)"
+    if not 0 <= plan.delay_steps < n:
+        return f"its delay of {plan.delay_steps} steps does not fit its {n} steps"
+    return None
 
 
 def rerun_command(path: Path) -> str:
@@ -811,12 +845,6 @@ def characterize(
 ) -> RingCharacterization:
     """Fire the mission's ring in SITL (at least 5 shots) and locate it at the trigger."""
     m = load(mission, {})
-    if m.backend == "hardware" and (trials > 1 or condition in ("all", "oracle")):
-        raise CommandError("--trials and --condition all/oracle are for backend: sim")
-    if m.backend == "hardware" and distributed:
-        raise CommandError("--workers and --ray-address are for backend: sim")
-    if m.backend == "hardware" and fast:  # its replans would run inside the control loop
-        raise CommandError("--fast (lock-step) flights are for backend: sim")
     from . import runtime
 
     runtime.init("cpu", "f32", None if fast else 1)

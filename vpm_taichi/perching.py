@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import operator
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -120,7 +121,7 @@ class Plan:
                 settings=meta["settings"],
                 A=f["A"] if "A" in f else None,
                 B=f["B"] if "B" in f else None,
-                delay_steps=int(meta.get("delay_steps", 0)),
+                delay_steps=operator.index(meta.get("delay_steps", 0)),
             )
 
 
