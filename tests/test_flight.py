@@ -525,3 +525,39 @@ def test_a_mocap_stream_that_dies_mid_flight_is_named():
     with pytest.raises(HardwareError, match=r"stream lost \(Connection reset by peer\)$"):
         for _ in range(10):
             mocap.next_pose(timeout=0.2)
+
+
+def test_an_interrupt_during_the_cleanup_waits_for_it():
+    """A second Ctrl-C while the flight closes (the planner's join takes up to 2 s) used to
+    escape `fly` and lose the log; it is held until the block ends, then named."""
+    import signal
+
+    done = []
+    with flight.signals_deferred() as held:
+        signal.raise_signal(signal.SIGINT)
+        signal.raise_signal(signal.SIGTERM)
+        done.append(True)
+    assert done == [True] and held == ["SIGINT", "SIGTERM"]
+    with pytest.raises(KeyboardInterrupt):  # the handler is back
+        signal.raise_signal(signal.SIGINT)
+
+
+def test_ctrl_c_while_the_planner_process_starts_is_ignored_by_it():
+    """A terminal's Ctrl-C reaches the planner child too; while it was still importing, it
+    died with a traceback and the start failed."""
+    import signal
+    import threading
+    import time
+
+    proc = PlannerProcess(load_mission("perch.yaml").planner_setup(), 1)
+
+    def strike():
+        while getattr(proc, "_proc", None) is None or proc._proc.pid is None:
+            time.sleep(0.005)
+        time.sleep(0.1)  # inside its imports
+        os.kill(proc._proc.pid, signal.SIGINT)
+
+    threading.Thread(target=strike, daemon=True).start()
+    proc.start()  # PlannerError if the child died
+    proc.close()
+    assert proc._proc.exitcode == 0

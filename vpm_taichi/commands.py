@@ -1104,14 +1104,21 @@ def fly(
 
         def record(c: str, i: int, log) -> None:
             path = out_dir / f"{c}-{i:02d}.rrd"
-            try:
-                rec = recording.open_recording(path, blueprint=recording.flight_blueprint())
-                recording.log_flight(rec, log, sim.glider_params, sim.layout)
-                recording.close_recording(rec)
-            except (OSError, RuntimeError) as err:
-                why = getattr(err, "strerror", None) or err
-                raise CommandError(f"--out {out_dir}: cannot write ({why})", 1) from None
+            with flight.signals_deferred() as held:  # an interrupt waits for the file
+                try:
+                    rec = recording.open_recording(path, blueprint=recording.flight_blueprint())
+                    recording.log_flight(rec, log, sim.glider_params, sim.layout)
+                    recording.close_recording(rec)
+                except (OSError, RuntimeError) as err:
+                    why = getattr(err, "strerror", None) or err
+                    raise CommandError(f"--out {out_dir}: cannot write ({why})", 1) from None
             echo(_trial_line(c, i, seed + i, log, path))
+            if held and not log.interrupted:  # between flights: the run ends, this one kept
+                name = "Ctrl-C" if held[0] == "SIGINT" else held[0]
+                raise CommandError(
+                    f"interrupted ({name}) after {c} trial {i}: its log {path} is written",
+                    130 if held[0] == "SIGINT" else 1,
+                )
 
         results: dict[str, list] = {c: [] for c in conds}
         failure = None

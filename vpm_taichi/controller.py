@@ -27,9 +27,11 @@ the same `replan` runs in lock-step, its reply taking effect after the modeled l
 
 from __future__ import annotations
 
+import contextlib
 import math
 import multiprocessing as mp
 import signal
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -414,6 +416,19 @@ def _planner_main(conn, setup: PlannerSetup, threads: int | None) -> None:
             pass
 
 
+@contextlib.contextmanager
+def _sigint_ignored():
+    """SIGINT ignored in this process for the block (main thread only; else a no-op)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 @dataclass
 class PlannerProcess:
     """The planning thread of the paper as a process (Taichi holds the GIL in kernels)."""
@@ -433,7 +448,10 @@ class PlannerProcess:
             daemon=True,
         )
         try:
-            self._proc.start()
+            # The child inherits an ignored SIGINT from its first instruction: it ignores it
+            # itself only once its imports are done, and a Ctrl-C before printed its traceback.
+            with _sigint_ignored():
+                self._proc.start()
         except Exception as err:  # noqa: BLE001 - e.g. out of processes, an unpicklable setup
             self._proc = None
             line = (str(err).splitlines() or [""])[0][:160]

@@ -15,8 +15,12 @@ planner process is closed, and `fly` returns what was recorded.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import signal
+import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -40,6 +44,32 @@ class FlightInterrupted(BaseException):
     def __init__(self, signal_name: str) -> None:
         super().__init__(signal_name)
         self.signal_name = signal_name
+
+
+@contextlib.contextmanager
+def signals_deferred() -> Iterator[list[str]]:
+    """Ctrl-C and SIGTERM wait for the block (the neutral, the cleanup, writing the log): a
+    second interrupt must not lose the flight's record. Yields the names of the signals held
+    meanwhile, for the caller to act on after. A no-op off the main thread."""
+    held: list[str] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield held
+        return
+
+    def hold(signum, frame):
+        held.append("SIGINT" if signum == signal.SIGINT else "SIGTERM")
+
+    previous = {s: signal.signal(s, hold) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield held
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
+def interrupted_reason(signal_name: str) -> str:
+    """`FlightLog.aborted` of a flight ended by that signal."""
+    return "interrupted (Ctrl-C)" if signal_name == "SIGINT" else f"terminated ({signal_name})"
 
 
 #: SITL diagnostic: the true ring enters the controller's model when it is fired (no sensor).
@@ -207,19 +237,22 @@ def fly(
         log.aborted = str(err)
         log.fatal = True
     except KeyboardInterrupt:
-        log.aborted, log.fatal, log.interrupted = "interrupted (Ctrl-C)", True, "SIGINT"
+        log.aborted, log.fatal, log.interrupted = interrupted_reason("SIGINT"), True, "SIGINT"
     except FlightInterrupted as sig:
-        log.aborted, log.fatal = f"terminated ({sig.signal_name})", True
+        log.aborted, log.fatal = interrupted_reason(sig.signal_name), True
         log.interrupted = sig.signal_name
     finally:
-        log.neutral_sent = link.close()  # neutral first
-        if proc is not None:
-            proc.close()
-        if world is not None:
-            log.ring_fired_t = world.ring.t_fire if world.ring is not None else None
-            world.close()
-        if mocap is not None and not mocap.close():
-            log.hardware_reader = True  # a backend thread is stuck in C++: leave by os._exit
+        with signals_deferred() as held:
+            log.neutral_sent = link.close()  # neutral first
+            if proc is not None:
+                proc.close()  # up to 2 s while a replan runs
+            if world is not None:
+                log.ring_fired_t = world.ring.t_fire if world.ring is not None else None
+                world.close()
+            if mocap is not None and not mocap.close():
+                log.hardware_reader = True  # a backend thread is stuck in C++: os._exit
+        if held and log.interrupted is None:  # it came as the flight ended: still its end
+            log.aborted, log.fatal, log.interrupted = interrupted_reason(held[0]), True, held[0]
     return log
 
 
