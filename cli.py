@@ -75,10 +75,14 @@ def fail(message: str, code: int = 2) -> None:
 
 def _call(command: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
     """The command's result; its CommandError is a one-line error and its exit code."""
+    from vpm_taichi.runtime import ArchUnavailable
+
     try:
         return command(*args, **kwargs)
     except CommandError as err:
         fail(err.message, err.code)
+    except ArchUnavailable as err:
+        fail(str(err), 2)
 
 
 def _finite_json(value: object) -> object:
@@ -193,11 +197,18 @@ def simulate(
         float | None, typer.Option(help="Time step [s] (default: the mission's).")
     ] = None,
     speed: Annotated[
-        float | None, typer.Option(help="Prescribed speed [m/s] (default: initial ẋ).")
+        float | None,
+        typer.Option(help="Prescribed motion: speed [m/s] (default: the initial |v|)."),
     ] = None,
-    alpha_deg: Annotated[float, typer.Option(help="Impulsive start: angle of attack.")] = 5.0,
-    pitch_rate_deg: Annotated[float, typer.Option(help="Pitch ramp rate [deg/s].")] = 200.0,
-    pitch_max_deg: Annotated[float, typer.Option(help="Pitch ramp final pitch [deg].")] = 60.0,
+    alpha_deg: Annotated[
+        float | None, typer.Option(help="Impulsive start: angle of attack [deg] (default 5).")
+    ] = None,
+    pitch_rate_deg: Annotated[
+        float | None, typer.Option(help="Pitch ramp: rate [deg/s] (default 200).")
+    ] = None,
+    pitch_max_deg: Annotated[
+        float | None, typer.Option(help="Pitch ramp: final pitch [deg] (default 60).")
+    ] = None,
     disturbance: Annotated[
         bool | None,
         typer.Option("--disturbance/--no-disturbance", help="Fire the mission's vortex ring."),
@@ -289,7 +300,9 @@ def plan(
     sweep: Annotated[
         bool, typer.Option(help="Initial-condition sweep of the plan's policies (ẋ by default).")
     ] = False,
-    sweep_points: Annotated[int, typer.Option(min=2, max=1001)] = 21,
+    sweep_points: Annotated[
+        int | None, typer.Option(min=2, max=1001, help="Points per sweep (default 21).")
+    ] = None,
     sweep_state: Annotated[
         list[str] | None,
         typer.Option(
@@ -323,7 +336,24 @@ def plan(
 ) -> None:
     """Plan the perch (MPPI over VPM rollouts) and its least-squares TVLQR policy."""
     check_json(json_path)
+    sweeping = sweep or bool(sweep_state) or bool(sweep_range)
     if ring_bound:
+        ignored = [
+            option
+            for option, given in (
+                ("--out", out is not None),
+                ("--log", log is not None),
+                ("--sweep", sweeping),
+                ("--sweep-points", sweep_points is not None),
+                ("--figure", figure is not None),
+                ("--arch", arch != ArchChoice.cpu),
+                ("--workers", workers is not None),
+                ("--ray-address", ray_address is not None),
+            )
+            if given
+        ]
+        if ignored:
+            fail(f"--ring-bound saves no plan and sweeps nothing: {ignored[0]} does not apply")
         bound = _call(commands.ring_bound, mission, iterations=iterations or 30, threads=threads)
         typer.echo(bound.summary())
         if json_path is not None:
@@ -335,7 +365,7 @@ def plan(
         iterations=iterations,
         out=out,
         log=log,
-        sweep=sweep or bool(sweep_state) or bool(sweep_range),
+        sweep=sweeping,
         sweep_points=sweep_points,
         figure=figure,
         arch=arch.value,

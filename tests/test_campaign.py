@@ -177,6 +177,26 @@ def test_grid_parsing_and_bad_specs():
     for bad in ("noise_std=2", "planner.noise_std", "planner.noise_std=[2"):
         with pytest.raises(ValueError, match="--grid"):
             campaign.parse_grid([bad])
+    with pytest.raises(ValueError, match="given twice"):  # the first list was dropped
+        campaign.parse_grid(["planner.noise_std=[2]", "planner.noise_std=[4]"])
+    with pytest.raises(ValueError, match="sitl.ideal"):  # it flew the full SITL
+        campaign.parse_grid(["sitl.ideal=[true]"])
+    with pytest.raises(ValueError, match="name is not a section"):  # a TypeError before
+        campaign.with_overrides({"name": "perch"}, {"name.x": 1})
+
+
+def test_tune_checks_its_output_folder_first(tmp_path):
+    """A folder under a file was refused only after every flight; an earlier search's
+    results were overwritten."""
+    m = _mission(tmp_path)
+    (tmp_path / "afile").write_text("")
+    res = CliRunner().invoke(app, ["tune", "-m", m, "--out", str(tmp_path / "afile" / "sub")])
+    assert res.exit_code == 2 and "afile is a file, not a folder" in res.stderr
+    assert "planning" not in res.stdout
+    (tmp_path / "t").mkdir()
+    (tmp_path / "t" / "best.yaml").write_text("")
+    res = CliRunner().invoke(app, ["tune", "-m", m, "--out", str(tmp_path / "t")])
+    assert res.exit_code == 2 and "holds an earlier search (best.yaml)" in res.stderr
 
 
 def test_vpm_tune_writes_the_best_mission_and_the_table(tmp_path):

@@ -166,6 +166,52 @@ def test_a_plan_file_unfit_to_fly_is_refused_before_launch(tmp_path, defect, mes
     assert not (tmp_path / "x.rrd").exists()
 
 
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["simulate", "--speed", "3"], "--speed does not apply to --motion glider"),
+        (
+            ["simulate", "--motion", "impulsive", "--pitch-rate-deg", "100"],
+            "--pitch-rate-deg does not apply to --motion impulsive",
+        ),
+        (["simulate", "--motion", "impulsive", "--alpha-deg", "1e308"], "must be in [-90, 90]"),
+        (["plan", "--figure", "f.png"], "--figure is the sweep's: give --sweep"),
+        (["plan", "--sweep-points", "3"], "--sweep-points is the sweep's: give --sweep"),
+        (["plan", "--out", "same.npz", "--log", "same.npz"], "must name different files"),
+        (["plan", "--ring-bound", "--out", "rb.npz"], "--out does not apply"),
+        (["plan", "--ring-bound", "--sweep"], "--sweep does not apply"),
+    ],
+)
+def test_an_option_that_would_be_ignored_is_refused(tmp_path, monkeypatch, args, message):
+    """Each ran to the end doing something else than asked (no figure, the same speed)."""
+    monkeypatch.chdir(tmp_path)
+    assert message in _one_line_error(runner.invoke(app, args))
+    assert not list(tmp_path.iterdir())  # nothing written
+
+
+def test_an_output_folder_under_a_file_is_refused_before_validating(tmp_path):
+    (tmp_path / "afile").write_text("")
+    res = runner.invoke(app, ["validate", "theory", "--out", str(tmp_path / "afile" / "sub")])
+    assert "afile is a file, not a folder" in _one_line_error(res)
+    res = runner.invoke(app, ["validate", "flight", "x.rrd", "--out", str(tmp_path / "afile")])
+    assert "is a file; give a folder" in _one_line_error(res)
+
+
+def test_a_gpu_arch_that_does_not_start_is_refused():
+    """Taichi falls back to the CPU with a warning: a bench labelled cuda ran on the CPU."""
+    import taichi as ti
+
+    from vpm_taichi import runtime
+
+    try:
+        runtime.init("cuda", "f64")
+    except runtime.ArchUnavailable as err:
+        assert str(err) == "--arch cuda: Taichi cannot start it on this machine"
+    else:
+        assert ti.lang.impl.current_cfg().arch == ti.cuda  # a machine with a GPU
+    runtime.init("cpu", "f64")
+
+
 def test_the_error_names_the_option_at_fault():
     res = runner.invoke(app, ["simulate", "--steps", "0", "--dt", "0.01"])
     assert _one_line_error(res).startswith("error: option --steps 0: simulation.steps:")

@@ -336,6 +336,11 @@ def parse_grid(specs: Iterable[str]) -> dict[str, list]:
             raise ValueError(f"--grid {spec!r}: the values are not a YAML list") from None
         if not isinstance(parsed, list) or not parsed:
             raise ValueError(f"--grid {spec!r}: the values are not a YAML list")
+        if key in grid:
+            raise ValueError(f"--grid {key}: given twice (put all its values in one list)")
+        if key == "sitl.ideal":  # it fills the world's settings the mission left unset, and
+            # a grid point sets them all: write the ideal mission as a file instead
+            raise ValueError("--grid sitl.ideal: not a setting to search; fly an ideal mission")
         grid[key] = parsed
     return grid
 
@@ -358,6 +363,8 @@ def with_overrides(data: dict, overrides: dict) -> dict:
         section, key = dotted.split(".")
         if out.get(section) is None:
             out[section] = {}
+        if not isinstance(out[section], dict):
+            raise ValueError(f"--grid {dotted}: {section} is not a section")
         out[section][key] = value
     return out
 

@@ -197,6 +197,14 @@ class SimulateResult:
         return self.record
 
 
+#: The options each `vpm simulate --motion` reads.
+SIMULATE_MOTION_OPTIONS = {
+    "glider": (),
+    "impulsive": ("--speed", "--alpha-deg"),
+    "pitch-ramp": ("--speed", "--pitch-rate-deg", "--pitch-max-deg"),
+}
+
+
 def simulate(
     mission: str = "perch.yaml",
     *,
@@ -204,9 +212,9 @@ def simulate(
     steps: int | None = None,
     dt: float | None = None,
     speed: float | None = None,
-    alpha_deg: float = 5.0,
-    pitch_rate_deg: float = 200.0,
-    pitch_max_deg: float = 60.0,
+    alpha_deg: float | None = None,
+    pitch_rate_deg: float | None = None,
+    pitch_max_deg: float | None = None,
     disturbance: bool | None = None,
     plan_file: Path | None = None,
     out: Path | None = None,
@@ -215,7 +223,9 @@ def simulate(
     progress: Callable[[int, int], None] | None = None,
 ) -> SimulateResult:
     """Fly the glider open loop (or move the plate: motion "impulsive" / "pitch-ramp"), log
-    wake and loads to Rerun. `progress(k, n)` is told each step done."""
+    wake and loads to Rerun. `progress(k, n)` is told each step done. The motion's own
+    options default to α 5°, pitch rate 200°/s, final pitch 60°, the speed to the initial
+    |v|; an option another motion reads is refused."""
     overrides = {
         k: v
         for k, v in {
@@ -235,6 +245,27 @@ def simulate(
     ):
         if value is not None and not math.isfinite(value):
             raise CommandError(f"{option} {value}: not a finite number")
+    given = {
+        "--speed": speed,
+        "--alpha-deg": alpha_deg,
+        "--pitch-rate-deg": pitch_rate_deg,
+        "--pitch-max-deg": pitch_max_deg,
+    }
+    for option, value in given.items():
+        if value is not None and option not in SIMULATE_MOTION_OPTIONS[motion]:
+            raise CommandError(f"{option} does not apply to --motion {motion}")
+    for option, value, lo, hi in (
+        ("--alpha-deg", alpha_deg, -90.0, 90.0),
+        ("--pitch-max-deg", pitch_max_deg, -90.0, 90.0),
+        ("--pitch-rate-deg", pitch_rate_deg, -1e4, 1e4),
+    ):
+        if value is not None and not lo <= value <= hi:
+            raise CommandError(f"{option} {value}: must be in [{lo:g}, {hi:g}]")
+    if pitch_rate_deg == 0.0:
+        raise CommandError("--pitch-rate-deg 0: the ramp would never start")
+    alpha_deg = 5.0 if alpha_deg is None else alpha_deg
+    pitch_rate_deg = 200.0 if pitch_rate_deg is None else pitch_rate_deg
+    pitch_max_deg = 60.0 if pitch_max_deg is None else pitch_max_deg
     if plan_file is not None:
         flown = load_plan(plan_file)
         if motion != "glider":
@@ -477,7 +508,7 @@ def plan(
     out: Path | None = None,
     log: Path | None = None,
     sweep: bool = False,
-    sweep_points: int = 21,
+    sweep_points: int | None = None,
     figure: Path | None = None,
     arch: str = "cpu",
     threads: int | None = None,
@@ -493,6 +524,11 @@ def plan(
     the others the nominal's initial value ± 1 m/s, 0.1 rad, 0.1 m). `workers` /
     `ray_address`: the sweep's points in chunks on Ray (`campaign`), the same rows as the
     serial sweep's."""
+    if not sweep:
+        for option, given in (("--figure", figure), ("--sweep-points", sweep_points)):
+            if given is not None:
+                raise CommandError(f"{option} is the sweep's: give --sweep")
+    sweep_points = 21 if sweep_points is None else sweep_points
     slices = _sweep_slices(sweep_states, sweep_ranges) if sweep else []
     distributed = workers is not None or ray_address is not None
     if distributed:
@@ -509,6 +545,9 @@ def plan(
     m = load(mission, {})
     for option, path in (("--out", out), ("--log", log), ("--figure", figure)):
         check_output(option, path)
+    named = [p.resolve() for p in (out, log, figure) if p is not None]
+    if len(set(named)) < len(named):  # one would overwrite another
+        raise CommandError("--out, --log and --figure must name different files")
     if figure is not None and figure.suffix.lower() not in FIGURE_SUFFIXES:
         raise CommandError(f"--figure {figure}: give a {', '.join(FIGURE_SUFFIXES)} file name")
     from . import runtime
@@ -1308,6 +1347,8 @@ def tune(
     m = load(mission, {})
     if m.backend != "sim":
         raise CommandError("vpm tune flies SITL: the mission needs backend: sim")
+    if m.sitl.ideal and "simulation.dt" in space:  # its truth_dt was set from the mission's
+        raise CommandError("--grid simulation.dt: the ideal world's truth step would not follow")
     cond = m.condition if condition == "mission" else condition
     if cond != "undisturbed" and m.disturbance is None:
         raise CommandError(f"condition {cond}: mission {mission} has no disturbance section")
@@ -1317,7 +1358,7 @@ def tune(
     for o in overrides:
         try:
             mi = parse_mission(campaign.with_overrides(base, o), f"--grid {o}")
-        except MissionError as err:
+        except (MissionError, ValueError) as err:
             raise CommandError(str(err)) from None
         same = json.dumps(mi.model_dump(mode="json"), sort_keys=True)
         if same not in seen:  # a grid point equal to the mission (or to an earlier point)
@@ -1326,8 +1367,12 @@ def tune(
             kept.append(o)
     overrides = kept
     out_dir = out or LOG_DIR / f"tune-{run_stamp()}"
-    if out_dir.exists() and not out_dir.is_dir():
-        raise CommandError(f"--out {out_dir}: is a file; give a folder")
+    check_output("--out", out_dir, folder=True)
+    earlier = [n for n in ("best.yaml", "trials.csv") if (out_dir / n).exists()]
+    if earlier:  # they would be overwritten
+        raise CommandError(
+            f"--out {out_dir}: holds an earlier search ({earlier[0]}); give a new folder"
+        )
     if workers is None and ray_address is None:
         from . import runtime
 
@@ -1447,6 +1492,7 @@ class TheoryReport:
 
 def validate_theory(out: Path | None = None) -> TheoryReport:
     """Wagner, steady thin airfoil, Theodorsen plunge/pitch, vortex pair, Kelvin, convergence."""
+    check_output("--out", out, folder=True)
     from . import runtime
 
     runtime.init("cpu", "f64")
@@ -1503,6 +1549,7 @@ def validate_flight(
     out: Path | None = None,
 ) -> FlightCheckReport:
     """Body-z acceleration: measured against the VPM and the flat plate (paper §V-C)."""
+    check_output("--out", out, folder=True)
     m = load(mission, {} if dt is None else {"simulation.dt": dt})
     from . import flightcheck as fc
 

@@ -16,13 +16,19 @@ Arch = Literal["cpu", "cuda", "vulkan", "auto"]
 _ARCHS = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan, "auto": ti.gpu}
 
 
+class ArchUnavailable(RuntimeError):
+    """The asked-for backend did not start (Taichi fell back to the CPU); str() is the line."""
+
+
 def init(
     arch: Arch = "cpu",
     precision: Precision = "f32",
     threads: int | None = None,
     offline_cache: bool = True,
 ) -> None:
-    """Start Taichi with default_fp = precision; the offline kernel cache on unless told."""
+    """Start Taichi with default_fp = precision; the offline kernel cache on unless told.
+    ArchUnavailable when "cuda" or "vulkan" was asked for and Taichi fell back to the CPU
+    (it only warns): a run labelled with a GPU must have run on it."""
     kwargs: dict = {
         "default_fp": ti.f64 if precision == "f64" else ti.f32,
         "offline_cache": offline_cache,
@@ -32,6 +38,8 @@ def init(
         kwargs["cpu_max_num_threads"] = threads
     with contextlib.redirect_stdout(sys.stderr):  # Taichi prints its arch banner
         ti.init(arch=_ARCHS[arch], **kwargs)
+    if arch in ("cuda", "vulkan") and ti.lang.impl.current_cfg().arch != _ARCHS[arch]:
+        raise ArchUnavailable(f"--arch {arch}: Taichi cannot start it on this machine")
 
 
 def runtime_dtype() -> np.dtype:
