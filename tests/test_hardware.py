@@ -20,7 +20,7 @@ from vpm_taichi.hardware import (
     RelayConfig,
     RelayLink,
 )
-from vpm_taichi.protocol import CHANNELS, FrameDecoder, encode_pressure
+from vpm_taichi.protocol import CHANNELS, CONFIG, FrameDecoder, encode_pressure
 
 
 def test_loop_round_trip_of_elevator_commands():
@@ -30,8 +30,8 @@ def test_loop_round_trip_of_elevator_commands():
     link.open()
     us = link.send_elevator(-0.3)
     frames = link.poll()  # loop:// hands our own bytes back
-    assert [f.kind for f in frames] == [CHANNELS]
-    pulses = frames[0].channels()
+    assert [f.kind for f in frames] == [CONFIG, CHANNELS]  # the relay configured first
+    pulses = frames[1].channels()
     assert len(pulses) == 8 and pulses[1] == us and pulses[0] == 1500
     assert us == ElevatorCalibration().pulse(-0.3) < 1500
 
@@ -68,8 +68,9 @@ class FakeRelay(threading.Thread):
                     self.stop.wait(0.02)
                     continue
                 r, _, _ = select.select([self.master], [], [], 0.02)
-                if r:
-                    self.frames += self.decoder.feed(os.read(self.master, 1024))
+                if r:  # CHANNELS frames; the link's CONFIG after READY is not one
+                    got = self.decoder.feed(os.read(self.master, 1024))
+                    self.frames += [f for f in got if f.kind == CHANNELS]
         except OSError:
             pass
 

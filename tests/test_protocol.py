@@ -10,9 +10,10 @@ import serial
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from vpm_taichi.hardware import RelayConfig, RelayLink
+from vpm_taichi.hardware import ElevatorCalibration, RelayConfig, RelayLink
 from vpm_taichi.protocol import (
     CHANNELS,
+    CONFIG,
     MAX_PAYLOAD,
     PRESSURE,
     STATUS,
@@ -91,8 +92,8 @@ def _firmware_decode(exe, stream: bytes) -> tuple[list[tuple[int, int, bytes]], 
         _, kind, seq, *hexes = line.split(" ")
         frames.append((int(kind), int(seq), bytes.fromhex(hexes[0] if hexes else "")))
     last = lines[-2].split(" ")
-    assert last[0] == "GOOD" and last[6] == "CH", last
-    return frames, [int(last[1]), int(last[3]), int(last[5]), *map(int, last[7:])]
+    assert last[0] == "GOOD" and last[8] == "CH", last
+    return frames, [int(last[1]), int(last[3]), int(last[5]), int(last[7]), *map(int, last[9:])]
 
 
 def test_firmware_host_tests_pass(firmware_tests):
@@ -111,14 +112,30 @@ def test_firmware_decodes_what_python_encodes(firmware_tests):
         encode_channels([1100, 1900, 1500, 1234], 1)[5:-2],
         encode_channels([1000, 2000], 2)[5:-2],
     ]
-    good, bad, applied, *ch = counters
-    assert (good, bad, applied) == (2, 1, 2)
+    good, bad, applied, configured, *ch = counters
+    assert (good, bad, applied, configured) == (2, 1, 2, 0)
     assert ch == [1000, 2000, 1500, 1234, 1500, 1500, 1500, 1500]
+
+
+def test_the_relay_takes_the_missions_neutral_and_clamp(firmware_tests):
+    """The link configures the relay after READY: its failsafe then holds the trimmed
+    neutral (it held 1500 µs, 6.5° of elevator with neutral_us 1560) and clamps to min/max."""
+    cal = ElevatorCalibration(neutral_us=1560, min_us=1100, max_us=1800)
+    port = serial.serial_for_url("loop://", timeout=0.05)
+    port.write(b"READY vpm-relay 1\r\n")
+    link = RelayLink(RelayConfig(port="loop://", ready_timeout_s=1.0, calibration=cal), port=port)
+    link.open()
+    sent = port.read(4096)  # loop:// hands the link's own bytes back
+    _, (good, bad, applied, configured, *ch) = _firmware_decode(firmware_tests, sent)
+    assert (good, configured, applied) == (1, 1, 0) and ch == [1560] * 8
+    link.send_pulses([900, 1900])
+    _, (_, _, applied, _, *ch) = _firmware_decode(firmware_tests, sent + port.read(4096))
+    assert applied == 1 and ch[:3] == [1100, 1800, 1560]
 
 
 # --- fuzzing: streams of whole, corrupted and truncated frames among garbage --------------
 
-_KINDS = st.sampled_from([CHANNELS, PRESSURE, STATUS]) | st.integers(0, 255)
+_KINDS = st.sampled_from([CHANNELS, CONFIG, PRESSURE, STATUS]) | st.integers(0, 255)
 _frame = st.builds(
     lambda kind, seq, payload: encode(kind, seq, payload),
     _KINDS,
@@ -179,15 +196,24 @@ def _applied(frames) -> list[list[int]]:
 def test_fuzz_firmware_parser_matches_python_under_sanitizers(firmware_tests, sample):
     stream, _ = sample
     py_frames, dec = _python_decode(stream, 7)
-    fw_frames, (good, bad, applied, *ch) = _firmware_decode(firmware_tests, stream)
+    fw_frames, (good, bad, applied, configured, *ch) = _firmware_decode(firmware_tests, stream)
     assert fw_frames == py_frames
     assert (good, bad) == (len(py_frames), dec.corrupted)
-    # Only a frame with channels sets them and feeds the failsafe; the last one stays.
-    chans = _applied(py_frames)
-    assert applied == len(chans)
+    # Only a frame with channels sets them and feeds the failsafe; the last one stays. A
+    # CONFIG in range sets the clamp, and the neutral while no channels were applied.
+    neutral, lo, hi, fed, taken = 1500, 1000, 2000, False, 0
     expected = [1500] * 8
-    for c in chans:
-        expected[: min(len(c), 8)] = [min(max(v, 1000), 2000) for v in c[:8]]
+    for kind, _, p in py_frames:
+        if kind == CONFIG and len(p) == 6:
+            n, a, b = struct.unpack("<3H", p)
+            if 1000 <= a <= n <= b <= 2000:
+                neutral, lo, hi, taken = n, a, b, taken + 1
+                expected = expected if fed else [neutral] * 8
+        elif kind == CHANNELS and len(p) >= 2 and len(p) % 2 == 0:
+            c = struct.unpack(f"<{len(p) // 2}H", p)[:8]
+            expected[: len(c)] = [min(max(v, lo), hi) for v in c]
+            fed = True
+    assert applied == len(_applied(py_frames)) and configured == taken
     assert ch == expected
 
 

@@ -27,6 +27,7 @@ from .protocol import (
     FrameDecoder,
     ProtocolError,
     encode_channels,
+    encode_config,
 )
 
 
@@ -99,19 +100,30 @@ class RelayLink:
                 rest = pending[pending.index(READY_PREFIX) :]
                 if b"\n" in rest:
                     self._pending = self.decoder.feed(rest[rest.index(b"\n") + 1 :])
+                    self._configure()
                     return
             time.sleep(0.005)
         raise HardwareError(
             f"serial port {cfg.port}: no READY line from the relay within {cfg.ready_timeout_s} s"
         )
 
-    def send_pulses(self, pulses: list[int]) -> None:
-        data = encode_channels(pulses, self.seq)
+    def _configure(self) -> None:
+        """The relay's failsafe neutral and clamp from the calibration (its own defaults are
+        1500 µs and [1000, 2000]: a trimmed elevator would go to 1500 on failsafe)."""
+        cal = self.config.calibration
+        self._write(encode_config(cal.neutral_us, cal.min_us, cal.max_us, self.seq))
         self.seq = (self.seq + 1) & 0xFF
+
+    def _write(self, data: bytes) -> None:
         try:
             self.port.write(data)
         except (serial.SerialException, OSError) as err:
             raise HardwareError(f"serial port {self.config.port}: lost ({_why(err)})") from None
+
+    def send_pulses(self, pulses: list[int]) -> None:
+        data = encode_channels(pulses, self.seq)
+        self.seq = (self.seq + 1) & 0xFF
+        self._write(data)
         self.sent += 1
 
     def send_elevator(self, phi: float) -> int:

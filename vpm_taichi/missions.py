@@ -313,8 +313,9 @@ class RelaySection(_Strict):
     neutral_us: Annotated[int, Field(ge=1000, le=2000)] = _CAL.neutral_us
     us_per_rad: Annotated[float, Field(gt=0)] = _CAL.us_per_rad
     reverse: bool = _CAL.reverse
-    min_us: Annotated[int, Field(ge=500, le=2500)] = _CAL.min_us
-    max_us: Annotated[int, Field(ge=500, le=2500)] = _CAL.max_us
+    # The relay's PPM frame (22.5 ms, 8 channels) keeps its sync gap within [1000, 2000].
+    min_us: Annotated[int, Field(ge=1000, le=2000)] = _CAL.min_us
+    max_us: Annotated[int, Field(ge=1000, le=2000)] = _CAL.max_us
     ready_timeout_s: Annotated[float, Field(gt=0, le=30)] = _RELAY.ready_timeout_s
 
     def calibration(self) -> ElevatorCalibration:

@@ -4,6 +4,8 @@ Frame: 0xA5 0x5A | type | seq | len | payload (len ≤ 32) | CRC-16/CCITT-FALSE 
 type..payload, little-endian. After a reset the relay prints the line ``READY vpm-relay <v>``.
 
 PC → relay:   CHANNELS (0x01): len/2 × uint16 LE pulse widths [µs], channel 1 first.
+              CONFIG (0x02): uint16 neutral, min, max [µs], sent once after READY: the
+              relay's failsafe neutral and clamp (taken if 1000 ≤ min ≤ neutral ≤ max ≤ 2000).
 relay → PC:   PRESSURE (0x81): int32 LE [mPa];  STATUS (0x82): uint16 good, uint16 bad,
               uint8 failsafe (neutral held after 100 ms without a valid frame).
 """
@@ -15,7 +17,7 @@ from dataclasses import dataclass
 
 SYNC = b"\xa5\x5a"
 MAX_PAYLOAD = 32
-CHANNELS, PRESSURE, STATUS = 0x01, 0x81, 0x82
+CHANNELS, CONFIG, PRESSURE, STATUS = 0x01, 0x02, 0x81, 0x82
 READY_PREFIX = b"READY vpm-relay"
 
 
@@ -41,6 +43,11 @@ def encode_channels(pulses_us: list[int], seq: int) -> bytes:
     """A CHANNELS frame; pulse widths are clipped to the uint16 range."""
     clipped = [min(max(int(p), 0), 0xFFFF) for p in pulses_us]
     return encode(CHANNELS, seq, struct.pack(f"<{len(clipped)}H", *clipped))
+
+
+def encode_config(neutral_us: int, min_us: int, max_us: int, seq: int) -> bytes:
+    """A CONFIG frame: the relay's failsafe neutral and its pulse clamp [µs]."""
+    return encode(CONFIG, seq, struct.pack("<3H", neutral_us, min_us, max_us))
 
 
 def encode_pressure(pascal: float, seq: int) -> bytes:

@@ -9,7 +9,7 @@ namespace relay {
 
 const uint8_t SYNC0 = 0xA5, SYNC1 = 0x5A;
 const uint8_t MAX_PAYLOAD = 32;
-const uint8_t T_CHANNELS = 0x01, T_PRESSURE = 0x81, T_STATUS = 0x82;
+const uint8_t T_CHANNELS = 0x01, T_CONFIG = 0x02, T_PRESSURE = 0x81, T_STATUS = 0x82;
 const uint8_t MAX_CHANNELS = 8;
 
 // CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF; "123456789" -> 0x29B1.
@@ -120,9 +120,25 @@ struct Relay {
   void on_byte(uint8_t b, uint32_t now_ms) {
     for (bool got = parser.feed(b); got; got = parser.next()) on_frame(now_ms);
   }
+  uint16_t configured = 0;  // CONFIG frames taken
+
+  // CONFIG (3 x uint16: neutral, min, max [us]) sets the failsafe's neutral and the clamp
+  // to the PC's calibration, if 1000 <= min <= neutral <= max <= 2000 (a PPM frame of
+  // 22.5 ms keeps its sync gap); it feeds no failsafe.
+  void on_config(uint32_t now_ms) {
+    if (parser.len != 6) return;
+    uint16_t v[3];
+    for (uint8_t i = 0; i < 3; ++i)
+      v[i] = (uint16_t)(parser.payload[2 * i] | (parser.payload[2 * i + 1] << 8));
+    if (!(1000 <= v[1] && v[1] <= v[0] && v[0] <= v[2] && v[2] <= 2000)) return;
+    ppm.neutral_us = v[0]; ppm.min_us = v[1]; ppm.max_us = v[2];
+    ++configured;
+    if (failsafe(now_ms)) neutral();
+  }
   // Only a CHANNELS frame that carries channels (an even length >= 2) refreshes the
   // failsafe: an empty or odd one would otherwise hold the last deflection forever.
   void on_frame(uint32_t now_ms) {
+    if (parser.type == T_CONFIG) { on_config(now_ms); return; }
     if (parser.type != T_CHANNELS || parser.len < 2 || parser.len % 2) return;
     uint8_t n = parser.len / 2;
     if (n > MAX_CHANNELS) n = MAX_CHANNELS;

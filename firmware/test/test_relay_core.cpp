@@ -28,7 +28,8 @@ int decode_stdin() {
       std::printf("\n");
     }
   }
-  std::printf("GOOD %u BAD %u APPLIED %u CH", p.good, p.bad, r.applied);
+  std::printf("GOOD %u BAD %u APPLIED %u CONFIGURED %u CH", p.good, p.bad, r.applied,
+              r.configured);
   for (uint8_t i = 0; i < relay::MAX_CHANNELS; ++i) std::printf(" %u", r.ch[i]);
   std::printf("\n");
   return 0;
@@ -124,6 +125,27 @@ int main(int argc, char** argv) {
     c.channels = 4; n = relay::ppm_schedule(c, ch, dur, lev);
     total = 0; for (uint8_t i = 0; i < n; ++i) total += dur[i];
     CHECK(n == 10 && total == 22500);
+  }
+  // CONFIG: the failsafe holds the PC's trimmed neutral and the clamp is its calibration's;
+  // a CONFIG out of order or past the PPM range is ignored.
+  {
+    ++tests;
+    relay::Relay r;
+    uint8_t buf[64];
+    const uint8_t cfg[6] = {0x18, 0x06, 0x4c, 0x04, 0x08, 0x07};  // 1560, 1100, 1800
+    uint8_t n = relay::encode(relay::T_CONFIG, 1, cfg, 6, buf);
+    for (uint8_t i = 0; i < n; ++i) r.on_byte(buf[i], 0);
+    CHECK(r.configured == 1 && r.ch[1] == 1560 && r.ch[5] == 1560);
+    uint16_t ch[2] = {900, 1900};
+    n = frame_of(ch, 2, buf);
+    for (uint8_t i = 0; i < n; ++i) r.on_byte(buf[i], 10);
+    CHECK(r.ch[0] == 1100 && r.ch[1] == 1800);
+    r.tick(200);  // no frame for 190 ms: the trimmed neutral, not 1500
+    CHECK(r.failsafe(200) && r.ch[1] == 1560);
+    const uint8_t wide[6] = {0xdc, 0x05, 0xf4, 0x01, 0xc4, 0x09};  // 1500, 500, 2500
+    n = relay::encode(relay::T_CONFIG, 2, wide, 6, buf);
+    for (uint8_t i = 0; i < n; ++i) r.on_byte(buf[i], 210);
+    CHECK(r.configured == 1 && r.ppm.min_us == 1100 && r.ch[1] == 1560);
   }
   std::printf("firmware: %d test groups, %d failed checks\n", tests, failures);
   return failures ? 1 : 0;
