@@ -83,6 +83,11 @@ def test_missing_file(tmp_path):
         ({"hardware": {"relay": {"channels": 1}}}, "elevator_channel 2 is beyond channels 1"),
         ({"hardware": {"relay": {"min_us": 1600}}}, "neutral_us 1500 must lie in [min_us"),
         ({"controller": {"safety_box": [6, -1, -2, 2]}}, "safety_box [x_min, x_max"),
+        (  # z would read -x: the plane's height is the distance flown
+            {"hardware": {"mocap": {"forward_axis": "+x", "up_axis": "-x"}}},
+            "forward_axis +x and up_axis -x are the same axis",
+        ),
+        ({"hardware": {"relay": {"max_us": 2200}}}, "hardware.relay.max_us"),  # past PPM's
     ],
 )
 def test_inconsistent_sections_are_refused_naming_the_values(data, expected):

@@ -304,6 +304,14 @@ class MocapSection(_Strict):
     def config(self) -> MocapConfig:
         return MocapConfig(**self.model_dump())
 
+    @model_validator(mode="after")
+    def _perpendicular(self) -> MocapSection:
+        if self.forward_axis[-1] == self.up_axis[-1]:  # z would be ±x: no plane of motion
+            raise ValueError(
+                f"forward_axis {self.forward_axis} and up_axis {self.up_axis} are the same axis"
+            )
+        return self
+
 
 class RelaySection(_Strict):
     port: str = _RELAY.port
