@@ -1,5 +1,6 @@
 """`vpm fly` in software in the loop, and its failures as a user meets them."""
 
+import contextlib
 import json
 import math
 import os
@@ -484,7 +485,7 @@ def _pty_relay():
     return link, master, slave
 
 
-def test_hardware_flight_estimates_the_glider_it_tracks():
+def test_hardware_flight_estimates_the_glider_it_tracks(tmp_path):
     """Real time on hardware (a pty relay, a scripted mocap stream flying the plan's path):
     after arming on the launcher's clock, the estimate follows the poses the whole flight
     (it froze at the launch state when the launcher's stamps were kept), and the reported
@@ -496,17 +497,44 @@ def test_hardware_flight_estimates_the_glider_it_tracks():
     m = _mission("perch.yaml", backend="hardware")
     sim = scenarios.simulator_for(m)
     plan = flight.offline_plan(m, perching.PerchPlanner(sim, m.perch_settings()))
+    import threading
+    import time
+
+    from vpm_taichi.protocol import encode_status
+
     link, master, slave = _pty_relay()
     mocap = MocapClient(MocapConfig(system="mock"))
     stream = ScriptedMocap(plan.x_nominal, sim.dt)
     mocap.attach(stream, timeout=1.0)
+    done = threading.Event()
+
+    def relay_reports():  # as the firmware: STATUS every 100 ms, here with its failsafe on
+        os.set_blocking(master, False)
+        while not done.wait(0.1):
+            with contextlib.suppress(BlockingIOError):
+                os.read(master, 4096)
+            os.write(master, encode_status(7, 2, True, 0))
+
+    threading.Thread(target=relay_reports, daemon=True).start()
     try:
         log = flight.fly(
             m, plan=plan, link=link, mocap=mocap, fast=False, on_armed=lambda _: stream.launch()
         )
     finally:
+        done.set()
+        time.sleep(0.15)
         os.close(master)
         os.close(slave)
+    flown = [r for r in log.relay if r[0] >= 0.0]  # the relay's reports, on the flight's clock
+    assert len(flown) >= 5 and all(r[1:] == (7, 2, True) and r[0] <= 0.8 for r in flown)
+    assert log.relay_failsafe_reports() == len(flown)
+    from vpm_taichi import recording
+
+    rec = recording.open_recording(tmp_path / "f.rrd")
+    recording.log_flight(rec, log, sim.glider_params, sim.layout)
+    recording.close_recording(rec)
+    paths = {c.entity_path for c in RrdReader(tmp_path / "f.rrd").stream()}
+    assert {"/plots/relay/failsafe", "/plots/relay/bad_frames"} <= paths
     est, poses = np.array(log.estimate), np.array(log.mocap)
     assert log.aborted is None and len(est) > 60, log.aborted  # ~90 ticks at 120 Hz
     assert abs(est[-1, 0] - poses[-1, 1]) < 0.05 and abs(est[-1, 1] - poses[-1, 2]) < 0.05

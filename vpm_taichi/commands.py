@@ -1022,6 +1022,8 @@ def _trial_line(c: str, i: int, seed: int, log, path: Path) -> str:
     rs, ls = log.replan_stats(), log.loop_stats()
     extra = f", loop {ls['rate_hz']:.0f} Hz ± {ls['jitter_ms_std']:.1f} ms" if ls else ""
     trig = f"{log.trigger_t:.3f} s" if log.trigger_t is not None else "-"
+    if log.relay_failsafe_reports():  # the transmitter held neutral, not our commands
+        extra += f", relay failsafe in {log.relay_failsafe_reports()} reports"
     acc = [r for r in log.replans if r.accepted]
     pred = (
         f"; last plan J {acc[-1].cost:.3f}, predicted {100 * acc[-1].predicted_error:.1f} cm"

@@ -94,6 +94,7 @@ class FlightLog:
     phi_cmd: list[float] = field(default_factory=list)
     u: list[float] = field(default_factory=list)
     pressure: list[tuple[float, float]] = field(default_factory=list)
+    relay: list[tuple[float, int, int, bool]] = field(default_factory=list)  # t, STATUS
     trigger_t: float | None = None  # the pressure trigger fired
     injected_t: float | None = None  # the ring entered the controller's model
     ring_fired_t: float | None = None
@@ -106,6 +107,11 @@ class FlightLog:
     fatal: bool = False  # a hardware or planner failure (a safety-box abort is an outcome)
     interrupted: str | None = None  # "SIGINT" (Ctrl-C) or "SIGTERM" ended the flight
     neutral_sent: bool = False  # the closing neutral frame was written to the relay
+
+    def relay_failsafe_reports(self) -> int:
+        """STATUS reports in flight with the relay's failsafe on: the transmitter held
+        neutral, not the controller's command (0 in SITL, whose relay sends none)."""
+        return sum(1 for t, _, _, on in self.relay if on and t >= 0.0)
 
     @property
     def final_state(self) -> np.ndarray | None:
@@ -438,6 +444,7 @@ class _Flight:
                 if self.condition == "compensated" and self.detected is not None:
                     self.nmpc.inject_ring(self.detected)
                     log.injected_t, self.event = t, "ring"
+        log.relay += [(t, *report) for report in self.link.take_reports()]
         if (
             self.condition == ORACLE
             and world.ring is not None

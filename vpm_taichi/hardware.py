@@ -23,6 +23,7 @@ import serial
 from .protocol import (
     PRESSURE,
     READY_PREFIX,
+    STATUS,
     Frame,
     FrameDecoder,
     ProtocolError,
@@ -79,6 +80,7 @@ class RelayLink:
         self.sent = 0
         self.malformed = 0  # CRC-valid frames whose payload does not fit their type
         self._pending: list[Frame] = []
+        self._reports: list[tuple[int, int, bool]] = []  # STATUS frames not yet taken
 
     def open(self) -> None:
         """Open the port and wait for the relay's READY line."""
@@ -150,18 +152,26 @@ class RelayLink:
         length is dropped and counted in `malformed` (a flight never stops for one)."""
         out = []
         for f in self.poll(wait_for):
-            if f.kind != PRESSURE:
-                continue
             try:
-                out.append(f.pressure())
+                if f.kind == PRESSURE:
+                    out.append(f.pressure())
+                elif f.kind == STATUS:
+                    self._reports.append(f.status())
             except ProtocolError:
                 self.malformed += 1
         return out
+
+    def take_reports(self) -> list[tuple[int, int, bool]]:
+        """The relay's STATUS reports (good frames, bad frames, failsafe on) that arrived with
+        the readings since the last call; the relay sends one every 100 ms."""
+        reports, self._reports = self._reports, []
+        return reports
 
     def discard_input(self) -> None:
         """Drop what the relay sent so far (readings queued while the PC planned: stamped
         all at once, they would set the trigger's baseline to a stale value)."""
         self._pending = []
+        self._reports = []
         self.decoder = FrameDecoder()
         try:
             self.port.reset_input_buffer()

@@ -334,6 +334,16 @@ def log_flight(rec: rr.RecordingStream, flight, glider: GliderParams, layout: Pl
     log_elevator(rec, idx, flight.phi_cmd, flight.u)
     log_replan_latency(rec, flight.replans)
     log_pressure(rec, flight.pressure, flight.trigger_t)
+    if flight.relay:
+        log_relay(rec, np.array(flight.relay, float))
+
+
+def log_relay(rec: rr.RecordingStream, reports: np.ndarray) -> None:
+    """The relay's STATUS reports (t, good, bad, failsafe): `plots/relay/bad_frames` (frames
+    whose CRC failed, cumulative) and `plots/relay/failsafe` (1: the relay held neutral)."""
+    idx = _time_columns(reports[:, 0])
+    for name, col, label in (("bad_frames", 2, "bad frames"), ("failsafe", 3, "failsafe on")):
+        _series(rec, f"{PLOTS}/relay/{name}", idx, reports[:, col], rr.SeriesLines(names=label))
 
 
 def log_flown_glider(
