@@ -405,8 +405,13 @@ def fly(
         bool, typer.Option(help="Characterize the ring at the sensor (SITL) and stop.")
     ] = False,
     threads: Annotated[
-        int | None, typer.Option(min=1, max=MAX_THREADS, help="Planner CPU threads.")
-    ] = 1,
+        int | None,
+        typer.Option(
+            min=1,
+            max=MAX_THREADS,
+            help="CPU threads of the planner (default: 1 in real time, all cores with --fast).",
+        ),
+    ] = None,
     workers: WorkersOption = None,
     ray_address: RayAddressOption = None,
 ) -> None:
@@ -426,6 +431,7 @@ def fly(
                 ("--condition", condition.value != "mission"),
                 ("--workers", workers is not None),
                 ("--ray-address", ray_address is not None),
+                ("--threads", threads is not None),
             )
             if given
         ]

@@ -180,6 +180,8 @@ def test_a_plan_file_unfit_to_fly_is_refused_before_launch(tmp_path, defect, mes
         (["plan", "--out", "same.npz", "--log", "same.npz"], "must name different files"),
         (["plan", "--ring-bound", "--out", "rb.npz"], "--out does not apply"),
         (["plan", "--ring-bound", "--sweep"], "--sweep does not apply"),
+        (["fly", "--characterize", "--threads", "2"], "--threads does not apply to it"),
+        (["fly", "--characterize", "--out", "o"], "--out does not apply to it"),
     ],
 )
 def test_an_option_that_would_be_ignored_is_refused(tmp_path, monkeypatch, args, message):

@@ -1046,7 +1046,7 @@ def fly(
     fast: bool = False,
     plan_file: Path | None = None,
     out: Path | None = None,
-    threads: int | None = 1,
+    threads: int | None = None,
     workers: int | None = None,
     ray_address: str | None = None,
     echo: Callable[[str], None] = _echo_nothing,
@@ -1102,7 +1102,9 @@ def fly(
         raise CommandError("--fast (lock-step) flights are for backend: sim")
     from . import runtime
 
-    runtime.init("cpu", "f32", None if fast else 1)
+    # Lock-step: the replans run here (all cores by default); real time: in the planner
+    # process (one thread by default), the control loop on one.
+    runtime.init("cpu", "f32", threads if fast else 1)
     from . import figures, flight, perching, recording, scenarios
     from .controller import plan_is_finite
     from .hardware import HardwareError
@@ -1176,7 +1178,7 @@ def fly(
                         seed=seed + i,
                         fast=fast,
                         plan=plan0,
-                        threads=threads,
+                        threads=threads or 1,
                         link=hw.get("link"),
                         mocap=hw.get("mocap"),
                         on_armed=note,
