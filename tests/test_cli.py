@@ -320,3 +320,17 @@ def test_simulate_refuses_non_finite_angles_and_plan_names_the_file_it_writes(tm
     assert "--alpha-deg nan: not a finite number" in _one_line_error(res)
     res = runner.invoke(app, ["bench", "--threads", "65536"])
     assert res.exit_code == 2 and "--threads" in res.stderr
+
+
+def test_a_prescribed_motions_final_state_is_after_its_last_step(tmp_path):
+    """10 steps of 10 ms at 7 m/s end at x = 0.70 m (it reported the last sample, 0.63)."""
+    import json
+
+    js = tmp_path / "r.json"
+    res = runner.invoke(
+        app,
+        ["simulate", "--motion", "impulsive", "--steps", "10", "--speed", "7", "--dt", "0.01"]
+        + ["--out", str(tmp_path / "r.rrd"), "--json", str(js)],
+    )
+    assert res.exit_code == 0, res.stderr
+    assert json.loads(js.read_text())["final_state"][0] == pytest.approx(0.70)

@@ -307,11 +307,12 @@ def simulate(
         u = scenarios.elevator_rates(sim_cfg.elevator_rate_schedule, n, sim_cfg.dt)
     elif v <= 0:
         raise CommandError("prescribed motion needs a speed > 0 (--speed)")
+    # Prescribed: n + 1 samples, the last the plate's state after the n steps (the final).
     elif motion == "impulsive":
-        kin = scenarios.impulsive_start(v, math.radians(alpha_deg), n, sim_cfg.dt)
+        kin = scenarios.impulsive_start(v, math.radians(alpha_deg), n + 1, sim_cfg.dt)
     else:
         kin = scenarios.pitch_ramp(
-            v, math.radians(pitch_rate_deg), math.radians(pitch_max_deg), n, sim_cfg.dt
+            v, math.radians(pitch_rate_deg), math.radians(pitch_max_deg), n + 1, sim_cfg.dt
         )
 
     log_path = out or default_log("simulate")
@@ -324,7 +325,7 @@ def simulate(
         sim,
         x0,
         elevator_rate=u,
-        kinematics=kin,
+        kinematics=None if kin is None else kin[:n],
         feedback=law,
         disturbance=ring,
         progress=(lambda k: progress(k, n)) if progress else None,
@@ -334,7 +335,7 @@ def simulate(
     recording.close_recording(rec)
 
     r = result.result
-    final = r.traj[0, -1]
+    final = r.traj[0, -1] if kin is None else kin[n]
     flown_line = None
     if flown is not None:
         from .perching import position_error
