@@ -181,6 +181,7 @@ def test_a_plan_file_unfit_to_fly_is_refused_before_launch(tmp_path, defect, mes
         (["plan", "--ring-bound", "--out", "rb.npz"], "--out does not apply"),
         (["plan", "--ring-bound", "--sweep"], "--sweep does not apply"),
         (["fly", "--characterize", "--threads", "2"], "--threads does not apply to it"),
+        (["plan", "--sweep-range", "0,1e6"], "within [0, 30] m/s"),  # a sweep of NaN costs
         (["fly", "--characterize", "--out", "o"], "--out does not apply to it"),
     ],
 )

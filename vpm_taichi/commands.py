@@ -648,8 +648,12 @@ def plan(
                     return f"[{roa[0]:.{digits}f}, {roa[1]:.{digits}f}] {unit}" if roa else "none"
 
                 for name in sw.cost:
+                    cost = np.asarray(sw.cost[name], float)
+                    lost = int((~np.isfinite(cost)).sum())
+                    median = np.median(cost[np.isfinite(cost)]) if lost < len(cost) else math.nan
+                    diverged = f" ({lost} of {len(cost)} diverged)" if lost else ""
                     lines.append(
-                        f"  {name:>9}: median cost {np.median(sw.cost[name]):.3g}; region of "
+                        f"  {name:>9}: median cost {median:.3g}{diverged}; region of "
                         f"attraction for < 5 cm to x_d {span(sw.roa(name))}, to the nominal's end "
                         f"{span(sw.roa(name, tracking=True))}"
                     )
@@ -775,6 +779,11 @@ def _sweep_range(spec, given: tuple[float, float] | str) -> tuple[float, float]:
         raise CommandError(f"--sweep-range for {spec.name}: give LO,HI, got {given!r}") from None
     if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
         raise CommandError(f"--sweep-range for {spec.name}: need finite LO < HI, got {lo} {hi}")
+    a, b = spec.limits
+    if lo < a or hi > b:  # beyond them every rollout diverges: a sweep of NaN costs
+        raise CommandError(
+            f"--sweep-range for {spec.name}: within [{a:g}, {b:g}] {spec.unit}, got {lo:g},{hi:g}"
+        )
     return float(lo), float(hi)
 
 

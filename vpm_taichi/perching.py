@@ -320,6 +320,7 @@ class SweepState:
     key: str
     span: tuple[float, float] | None = None
     half_width: float = 0.0
+    limits: tuple[float, float] = (-math.inf, math.inf)  # what a launch can give
 
     def default_range(self, nominal: float) -> tuple[float, float]:
         if self.span is not None:
@@ -330,10 +331,10 @@ class SweepState:
 SWEEP_STATES: dict[str, SweepState] = {
     s.name: s
     for s in (
-        SweepState("xdot", XDOT, "ẋ", "m/s", "x_dot", span=(6.0, 8.0)),
-        SweepState("zdot", ZDOT, "ż", "m/s", "z_dot", half_width=1.0),
-        SweepState("theta", THETA, "θ", "rad", "theta", half_width=0.1),
-        SweepState("z", Z, "z", "m", "z", half_width=0.1),
+        SweepState("xdot", XDOT, "ẋ", "m/s", "x_dot", span=(6.0, 8.0), limits=(0.0, 30.0)),
+        SweepState("zdot", ZDOT, "ż", "m/s", "z_dot", half_width=1.0, limits=(-10.0, 10.0)),
+        SweepState("theta", THETA, "θ", "rad", "theta", half_width=0.1, limits=(-1.5, 1.5)),
+        SweepState("z", Z, "z", "m", "z", half_width=0.1, limits=(-5.0, 5.0)),
     )
 }
 
