@@ -134,7 +134,8 @@ def test_truncated_plan_file_is_one_line(tmp_path):
     [
         ({"gains": np.zeros(3)}, "its gains has shape (3,), not (3, 7)"),
         ({"x_nominal": np.zeros((4, 3))}, "its x_nominal has shape (4, 3), not (4, 7)"),
-        ({"x_nominal": np.full((4, 7), "a")}, "its x_nominal is not numeric (<U1)"),
+        ({"x_nominal": np.full((4, 7), "a")}, "its x_nominal is not real numbers (<U1)"),
+        ({"gains": np.zeros((3, 7), complex)}, "its gains is not real numbers (complex128)"),
         ({"dt": 1e-300}, "time step 1e-300 is not a plan's"),
         ({"delay_steps": 3}, "its delay of 3 steps does not fit its 3 steps"),
         ({"meta": "[1, 2]"}, "not a readable plan file"),

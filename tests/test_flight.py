@@ -20,7 +20,7 @@ from cli import app
 from vpm_taichi import flight, perching, scenarios
 from vpm_taichi.controller import PlannerError, PlannerProcess
 from vpm_taichi.missions import load_mission, parse_mission
-from vpm_taichi.protocol import FrameDecoder
+from vpm_taichi.protocol import CHANNELS, FrameDecoder
 
 SMALL = {
     "planner": {"samples": 64, "offline_iterations": 10},
@@ -154,7 +154,7 @@ def test_unreachable_mocap_times_out_with_one_line(tmp_path):
             heard = False
             while True:
                 if not heard:
-                    os.write(master, b"READY vpm-relay 1\\r\\n")
+                    os.write(master, b"READY vpm-relay 2\\r\\n")
                 r, _, _ = select.select([master], [], [], 0.1)
                 if r:
                     try:
@@ -300,15 +300,27 @@ def test_a_planner_process_that_cannot_start_is_one_line_and_closes_cleanly():
     proc.close()
 
 
-def test_nan_mocap_pose_is_its_own_abort_reason(tmp_path):
+def test_nan_mocap_pose_is_its_own_abort_reason(tmp_path, monkeypatch):
     """The motioncapture mock streams a NaN pose: the flight never arms on it (a NaN ẋ never
-    exceeds the launch speed), it aborts naming the pose, and the relay gets neutral."""
+    exceeds the launch speed), it aborts naming the pose, and the relay gets neutral. A
+    Ctrl-C while the planner closes marks the flight interrupted, but the fault stays its
+    reason (it was overwritten: the exit said Ctrl-C)."""
+    import signal
+
     from vpm_taichi.hardware import MocapClient, MocapConfig, RelayConfig, RelayLink
+
+    close = PlannerProcess.close
+
+    def close_under_ctrl_c(self):
+        signal.raise_signal(signal.SIGINT)
+        close(self)
+
+    monkeypatch.setattr(PlannerProcess, "close", close_under_ctrl_c)
 
     master, slave = os.openpty()
     tty.setraw(slave)
     port = serial.Serial(os.ttyname(slave), timeout=0.05)  # opening flushes: READY after
-    os.write(master, b"READY vpm-relay 1\r\n")
+    os.write(master, b"READY vpm-relay 2\r\n")
     link = RelayLink(RelayConfig(port=os.ttyname(slave), ready_timeout_s=2.0), port=port)
     link.open()
     body = (("rigid_bodies", "glider(nan,0.2,nan,1,0,0,0)"), ("frequency", "120"))
@@ -319,7 +331,7 @@ def test_nan_mocap_pose_is_its_own_abort_reason(tmp_path):
     plan = flight.offline_plan(m, perching.PerchPlanner(sim, m.perch_settings()))
     log = flight.fly(m, plan=plan, link=link, mocap=mocap, fast=False)
     assert log.aborted.startswith("mocap pose not finite on the launcher: x = nan m")
-    assert log.fatal and log.neutral_sent and not log.t
+    assert log.fatal and log.neutral_sent and not log.t and log.interrupted == "SIGINT"
     dec = FrameDecoder()
     os.set_blocking(master, False)
     frames = dec.feed(os.read(master, 4096))
@@ -479,7 +491,7 @@ def _pty_relay():
     master, slave = os.openpty()
     tty.setraw(slave)
     port = serial.Serial(os.ttyname(slave), timeout=0.05)  # opening flushes: READY after
-    os.write(master, b"READY vpm-relay 1\r\n")
+    os.write(master, b"READY vpm-relay 2\r\n")
     link = RelayLink(RelayConfig(port=os.ttyname(slave), ready_timeout_s=2.0), port=port)
     link.open()
     return link, master, slave
@@ -508,12 +520,14 @@ def test_hardware_flight_estimates_the_glider_it_tracks(tmp_path):
     mocap.attach(stream, timeout=1.0)
     done = threading.Event()
 
-    def relay_reports():  # as the firmware: STATUS every 100 ms, here with its failsafe on
+    def relay_reports():  # as the firmware: STATUS every 100 ms, failsafe on until commanded
         os.set_blocking(master, False)
+        decoder, commanded = FrameDecoder(), False
         while not done.wait(0.1):
             with contextlib.suppress(BlockingIOError):
-                os.read(master, 4096)
-            os.write(master, encode_status(7, 2, True, 0))
+                got = decoder.feed(os.read(master, 4096))
+                commanded = commanded or any(f.kind == CHANNELS for f in got)
+            os.write(master, encode_status(7, 2, not commanded, 0))
 
     threading.Thread(target=relay_reports, daemon=True).start()
     try:
@@ -526,8 +540,10 @@ def test_hardware_flight_estimates_the_glider_it_tracks(tmp_path):
         os.close(master)
         os.close(slave)
     flown = [r for r in log.relay if r[0] >= 0.0]  # the relay's reports, on the flight's clock
-    assert len(flown) >= 5 and all(r[1:] == (7, 2, True) and r[0] <= 0.8 for r in flown)
-    assert log.relay_failsafe_reports() == len(flown)
+    assert len(flown) >= 5 and all(r[1:3] == (7, 2) and r[0] <= 0.8 for r in flown)
+    # The launcher's reports (failsafe on: nothing commanded yet) are not the flight's; the
+    # flight's first may still say failsafe, sent before the relay read the first command.
+    assert log.relay_failsafe_reports() <= 1
     from vpm_taichi import recording
 
     rec = recording.open_recording(tmp_path / "f.rrd")

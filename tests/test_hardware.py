@@ -25,7 +25,7 @@ from vpm_taichi.protocol import CHANNELS, CONFIG, FrameDecoder, encode_pressure
 
 def test_loop_round_trip_of_elevator_commands():
     port = serial.serial_for_url("loop://", timeout=0.05)
-    port.write(b"boot noise\nREADY vpm-relay 1\n")
+    port.write(b"boot noise\nREADY vpm-relay 2\n")
     link = RelayLink(RelayConfig(port="loop://", ready_timeout_s=1.0), port=port)
     link.open()
     us = link.send_elevator(-0.3)
@@ -60,7 +60,7 @@ class FakeRelay(threading.Thread):
     def run(self):
         try:
             time.sleep(0.3)  # a Nano boots after the DTR reset; pyserial flushed its input
-            os.write(self.master, b"READY vpm-relay 1\r\n")
+            os.write(self.master, b"READY vpm-relay 2\r\n")
             for i, p in enumerate(self.pressures):
                 os.write(self.master, encode_pressure(p, i))
             while not self.stop.is_set():

@@ -10,7 +10,7 @@ import serial
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from vpm_taichi.hardware import ElevatorCalibration, RelayConfig, RelayLink
+from vpm_taichi.hardware import ElevatorCalibration, HardwareError, RelayConfig, RelayLink
 from vpm_taichi.protocol import (
     CHANNELS,
     CONFIG,
@@ -122,7 +122,7 @@ def test_the_relay_takes_the_missions_neutral_and_clamp(firmware_tests):
     neutral (it held 1500 µs, 6.5° of elevator with neutral_us 1560) and clamps to min/max."""
     cal = ElevatorCalibration(neutral_us=1560, min_us=1100, max_us=1800)
     port = serial.serial_for_url("loop://", timeout=0.05)
-    port.write(b"READY vpm-relay 1\r\n")
+    port.write(b"READY vpm-relay 2\r\n")
     link = RelayLink(RelayConfig(port="loop://", ready_timeout_s=1.0, calibration=cal), port=port)
     link.open()
     sent = port.read(4096)  # loop:// hands the link's own bytes back
@@ -131,6 +131,22 @@ def test_the_relay_takes_the_missions_neutral_and_clamp(firmware_tests):
     link.send_pulses([900, 1900])
     _, (_, _, applied, _, *ch) = _firmware_decode(firmware_tests, sent + port.read(4096))
     assert applied == 1 and ch[:3] == [1100, 1800, 1560]
+
+
+def test_a_relay_on_the_old_firmware_is_refused_when_it_would_ignore_the_trim():
+    """Firmware 1 drops CONFIG: its failsafe would hold 1500 µs whatever the mission says."""
+    for cal, refused in (
+        (ElevatorCalibration(neutral_us=1560), True),
+        (ElevatorCalibration(), False),
+    ):
+        port = serial.serial_for_url("loop://", timeout=0.05)
+        port.write(b"READY vpm-relay 1\r\n")
+        link = RelayLink(RelayConfig(port="loop://", ready_timeout_s=1.0, calibration=cal), port)
+        if refused:
+            with pytest.raises(HardwareError, match="firmware vpm-relay 1, whose failsafe holds"):
+                link.open()
+        else:
+            link.open()
 
 
 # --- fuzzing: streams of whole, corrupted and truncated frames among garbage --------------
@@ -221,14 +237,22 @@ def test_fuzz_firmware_parser_matches_python_under_sanitizers(firmware_tests, sa
 @given(st.lists(st.tuples(st.integers(0, 255), st.binary(max_size=MAX_PAYLOAD)), max_size=20))
 def test_fuzz_any_crc_valid_frame_is_handled_by_the_link(frames):
     """PRESSURE frames of any length, and frames of any type, reach `RelayLink.pressures`:
-    the 4-byte PRESSURE frames are read, every other one dropped, none raises."""
+    the 4-byte PRESSURE frames are read, the 5-byte STATUS ones kept as reports, every other
+    one dropped, none raises."""
     port = serial.serial_for_url("loop://", timeout=0.01)
     link = RelayLink(RelayConfig(port="loop://"), port=port)
     port.write(b"".join(encode(k, i, p) for i, (k, p) in enumerate(frames)))
     got = link.pressures(wait_for=len(frames))
     good = [p for k, p in frames if k == PRESSURE and len(p) == 4]
     assert got == [struct.unpack("<i", p)[0] / 1000.0 for p in good]
-    assert link.malformed == sum(k == PRESSURE and len(p) != 4 for k, p in frames)
+    assert link.malformed == sum(
+        (k == PRESSURE and len(p) != 4) or (k == STATUS and len(p) != 5) for k, p in frames
+    )
+    assert link.take_reports() == [
+        struct.unpack("<HHB", p)[:2] + (bool(p[4]),)
+        for k, p in frames
+        if k == STATUS and len(p) == 5
+    ]
 
 
 @FUZZ

@@ -108,11 +108,13 @@ def _plan_defect(plan) -> str | None:
         "x_nominal": (plan.x_nominal, (n + 1, NX)),
         "gains": (plan.gains, (n, NX)),
     }
+    if (plan.A is None) != (plan.B is None):
+        return "it has one of the fitted A and B, not both"
     if plan.A is not None:
         shapes |= {"A": (plan.A, (n, NX, NX)), "B": (plan.B, (n, NX, 1))}
     for name, (a, shape) in shapes.items():
-        if not np.issubdtype(a.dtype, np.number):
-            return f"its {name} is not numeric ({a.dtype})"
+        if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+            return f"its {name} is not real numbers ({a.dtype})"
         if n < 1 or a.shape != shape:
             return f"its {name} has shape {a.shape}, not {shape} (N = len(u_nominal))"
         if not np.isfinite(a).all():
@@ -546,6 +548,8 @@ def plan(
     m = load(mission, {})
     for option, path in (("--out", out), ("--log", log), ("--figure", figure)):
         check_output(option, path)
+    if out is not None and out.suffix != ".npz":  # NumPy adds it: the file it will write
+        out = out.with_name(out.name + ".npz")
     named = [p.resolve() for p in (out, log, figure) if p is not None]
     if len(set(named)) < len(named):  # one would overwrite another
         raise CommandError("--out, --log and --figure must name different files")

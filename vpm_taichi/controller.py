@@ -31,7 +31,6 @@ import contextlib
 import math
 import multiprocessing as mp
 import signal
-import threading
 import time
 from dataclasses import dataclass, field
 
@@ -389,6 +388,7 @@ def _planner_main(conn, setup: PlannerSetup, threads: int | None) -> None:
     writes the log, then closes us), so SIGINT is ignored here; any error goes back over
     the pipe as one line instead of a traceback on the operator's terminal."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # blocked since its start
     try:
         from . import runtime
 
@@ -417,16 +417,14 @@ def _planner_main(conn, setup: PlannerSetup, threads: int | None) -> None:
 
 
 @contextlib.contextmanager
-def _sigint_ignored():
-    """SIGINT ignored in this process for the block (main thread only; else a no-op)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+def _sigint_blocked():
+    """SIGINT blocked for the block: a child started in it inherits the mask (and unblocks
+    it once it ignores SIGINT), and a Ctrl-C meanwhile reaches this process after it."""
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 
 
 @dataclass
@@ -448,9 +446,9 @@ class PlannerProcess:
             daemon=True,
         )
         try:
-            # The child inherits an ignored SIGINT from its first instruction: it ignores it
-            # itself only once its imports are done, and a Ctrl-C before printed its traceback.
-            with _sigint_ignored():
+            # The child ignores SIGINT only once its imports are done: a Ctrl-C before that
+            # printed its traceback. Blocked from its first instruction, it waits till then.
+            with _sigint_blocked():
                 self._proc.start()
         except Exception as err:  # noqa: BLE001 - e.g. out of processes, an unpicklable setup
             self._proc = None

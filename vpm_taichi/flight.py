@@ -258,7 +258,8 @@ def fly(
             if mocap is not None and not mocap.close():
                 log.hardware_reader = True  # a backend thread is stuck in C++: os._exit
         if held and log.interrupted is None:  # it came as the flight ended: still its end
-            log.aborted, log.fatal, log.interrupted = interrupted_reason(held[0]), True, held[0]
+            log.fatal, log.interrupted = True, held[0]
+            log.aborted = log.aborted or interrupted_reason(held[0])  # a fault stays the reason
     return log
 
 
@@ -333,6 +334,7 @@ class _Flight:
             t0_wall = time.perf_counter()  # the loop's pace counts from the launch
             self.est.shift_clock(-t0)  # onto the flight's clock (t = 0 at launch)
             self.trigger.shift_clock(-t0)
+            self.link.take_reports()  # the launcher's: failsafe on, as no command was sent
         else:
             t0 = 0.0
             self.settle_sensor()

@@ -101,13 +101,27 @@ class RelayLink:
             if READY_PREFIX in pending:
                 rest = pending[pending.index(READY_PREFIX) :]
                 if b"\n" in rest:
-                    self._pending = self.decoder.feed(rest[rest.index(b"\n") + 1 :])
+                    end = rest.index(b"\n")
+                    self._check_version(
+                        rest[len(READY_PREFIX) : end].strip().decode(errors="replace")
+                    )
+                    self._pending = self.decoder.feed(rest[end + 1 :])
                     self._configure()
                     return
             time.sleep(0.005)
         raise HardwareError(
             f"serial port {cfg.port}: no READY line from the relay within {cfg.ready_timeout_s} s"
         )
+
+    def _check_version(self, version: str) -> None:
+        """Firmware 1 ignores CONFIG: its failsafe holds 1500 µs and clamps to [1000, 2000],
+        which only a calibration with those values can fly with."""
+        cal = self.config.calibration
+        if version == "1" and (cal.neutral_us, cal.min_us, cal.max_us) != (1500, 1000, 2000):
+            raise HardwareError(
+                f"serial port {self.config.port}: the relay runs firmware vpm-relay 1, whose "
+                f"failsafe holds 1500 µs, not neutral_us {cal.neutral_us}: flash firmware/relay"
+            )
 
     def _configure(self) -> None:
         """The relay's failsafe neutral and clamp from the calibration (its own defaults are
@@ -148,8 +162,9 @@ class RelayLink:
             time.sleep(0.0002)
 
     def pressures(self, wait_for: int = 0) -> list[float]:
-        """Pressure readings [Pa] received since the last poll. A PRESSURE frame of the wrong
-        length is dropped and counted in `malformed` (a flight never stops for one)."""
+        """Pressure readings [Pa] received since the last poll (STATUS frames are kept for
+        `take_reports`). A PRESSURE or STATUS frame of the wrong length is dropped and counted
+        in `malformed` (a flight never stops for one)."""
         out = []
         for f in self.poll(wait_for):
             try:

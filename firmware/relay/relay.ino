@@ -42,7 +42,7 @@ void setup() {
   build_schedule();
   TCCR1A = 0; TCCR1B = _BV(WGM12) | _BV(CS11); OCR1A = 1000; TIMSK1 = _BV(OCIE1A);
   Serial.begin(BAUD);
-  Serial.println("READY vpm-relay 1");
+  Serial.println("READY vpm-relay 2");  // 2: takes CONFIG
 }
 
 void loop() {
