@@ -307,7 +307,7 @@ def test_nan_mocap_pose_is_its_own_abort_reason(tmp_path, monkeypatch):
     reason (it was overwritten: the exit said Ctrl-C)."""
     import signal
 
-    from vpm_taichi.hardware import MocapClient, MocapConfig, RelayConfig, RelayLink
+    from vpm_taichi.hardware import MocapClient, MocapConfig
 
     close = PlannerProcess.close
 
@@ -317,12 +317,7 @@ def test_nan_mocap_pose_is_its_own_abort_reason(tmp_path, monkeypatch):
 
     monkeypatch.setattr(PlannerProcess, "close", close_under_ctrl_c)
 
-    master, slave = os.openpty()
-    tty.setraw(slave)
-    port = serial.Serial(os.ttyname(slave), timeout=0.05)  # opening flushes: READY after
-    os.write(master, b"READY vpm-relay 2\r\n")
-    link = RelayLink(RelayConfig(port=os.ttyname(slave), ready_timeout_s=2.0), port=port)
-    link.open()
+    link, master, slave = _pty_relay()
     body = (("rigid_bodies", "glider(nan,0.2,nan,1,0,0,0)"), ("frequency", "120"))
     mocap = MocapClient(MocapConfig(system="mock", extra=body))
     mocap.connect()
