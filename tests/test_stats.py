@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from vpm_taichi.stats import median_ci, paired_difference_ci, paired_wins
+from vpm_taichi.stats import median_ci, min_samples_for_ci, paired_difference_ci, paired_wins
 
 
 def test_median_ci_covers_the_true_median_at_its_level():
@@ -13,6 +13,19 @@ def test_median_ci_covers_the_true_median_at_its_level():
     hits = [lo <= 0.0 <= hi for _, lo, hi in (median_ci(rng.normal(size=25), resamples=2000,
                                                       seed=k) for k in range(200))]  # fmt: skip
     assert 0.88 <= np.mean(hits) <= 0.99
+
+
+def test_no_interval_from_fewer_samples_than_can_reach_the_level():
+    """[min, max] of n samples holds the median with 1 − 2^(1−n): 75% at n = 3, 93.75% at 5,
+    96.9% at 6. Below 6 the bootstrap's "95%" interval was [min, max] and held it 75% of the
+    time at n = 3; now there is none."""
+    assert min_samples_for_ci(0.95) == 6 and min_samples_for_ci(0.9) == 5
+    rng = np.random.default_rng(3)
+    held = np.mean([min(x) <= 0.0 <= max(x) for x in rng.normal(size=(4000, 3))])
+    assert held == pytest.approx(0.75, abs=0.03)  # what the old interval delivered
+    m, lo, hi = median_ci([3.0, 1.0, 2.0])
+    assert m == 2.0 and np.isnan(lo) and np.isnan(hi)
+    assert np.isfinite(median_ci(rng.normal(size=6))[1:]).all()
 
 
 def test_median_ci_brackets_the_median_and_narrows_with_more_samples():
@@ -62,3 +75,27 @@ def test_a_trial_without_a_final_error_is_left_out_and_counted():
     p = js["paired_vs_uncompensated"]["compensated"]
     assert (p["wins"], p["seeds"]) == (1, 2)  # seed 0 is left out, not counted as a loss
     assert "(1 of 3 with no final error: aborted)" in report.summary()
+
+
+def test_conditions_that_flew_different_seeds_are_paired_on_the_shared_ones():
+    """A run ended by a fault flies one condition fewer seeds: the comparison was dropped
+    (the seed lists differed); it is made on the seeds both flew."""
+    from pathlib import Path
+
+    from vpm_taichi.commands import FlyReport
+    from vpm_taichi.flight import FlightLog
+
+    target = np.zeros(7)
+
+    def log(cond, seed, dist):
+        f = FlightLog(cond, seed, "sim", True, 0.01, target)
+        f.truth.append(target + [dist, 0, 0, 0, 0, 0, 0])
+        return f
+
+    runs = {
+        "uncompensated": [log("uncompensated", s, d) for s, d in enumerate([0.4, 0.5, 0.6, 0.7])],
+        "compensated": [log("compensated", s, d) for s, d in enumerate([0.1, 0.6, 0.2])],
+    }
+    p = FlyReport("m.yaml", True, 4, runs, Path("o"), None).to_json()["paired_vs_uncompensated"]
+    assert (p["compensated"]["wins"], p["compensated"]["seeds"]) == (2, 3)
+    assert p["compensated"]["median_delta_m"] == pytest.approx(-0.3)

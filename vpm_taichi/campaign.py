@@ -390,8 +390,14 @@ class TuneTrial:
 
     @property
     def median(self) -> float:
-        e = [v for v in self.errors.values() if math.isfinite(v)]
+        e = self._finite()
         return float(np.median(e)) if e else math.inf
+
+    def _finite(self) -> list[float]:
+        return [v for v in self.errors.values() if math.isfinite(v)]
+
+    def _held(self) -> list[float]:
+        return [v for v in self.holdout or [] if math.isfinite(v)]
 
     def row(self) -> dict:
         return {
@@ -400,9 +406,9 @@ class TuneTrial:
             "rung": self.rung,
             "seeds": len(self.errors),
             "median_m": self.median,
-            "mean_m": float(np.mean(list(self.errors.values()))) if self.errors else None,
+            "mean_m": float(np.mean(finite)) if (finite := self._finite()) else None,
             "aborted": self.aborted,
-            "holdout_median_m": float(np.median(self.holdout)) if self.holdout else None,
+            "holdout_median_m": float(np.median(held)) if (held := self._held()) else None,
         }
 
 

@@ -956,14 +956,16 @@ class FlyReport:
             vs = "-"
             if c in paired:
                 p = paired[c]
+                lo_d, hi_d = p["delta_ci_m"]
                 vs = (
                     f"better on {p['wins']}/{p['seeds']}, median Δ {100 * p['median_delta_m']:+.1f}"
-                    f" [{100 * p['delta_ci_m'][0]:+.1f}, {100 * p['delta_ci_m'][1]:+.1f}]"
+                    + (f" [{100 * lo_d:+.1f}, {100 * hi_d:+.1f}]" if math.isfinite(lo_d) else "")
                 )
             missing = len(every) - len(e)
             mean, std = (e.mean(), e.std()) if len(e) else (math.nan, math.nan)
+            ci = f"[{lo:5.1f}, {hi:5.1f}]" if math.isfinite(lo) else "[  -,     -]"  # n < 6
             lines.append(
-                f"{c:>13}  {med:6.1f} [{lo:5.1f}, {hi:5.1f}]   {mean:6.1f} ± {std:5.1f}"
+                f"{c:>13}  {med:6.1f} {ci}   {mean:6.1f} ± {std:5.1f}"
                 f"     {vs:<32} {shown}"
                 + (f"  ({missing} of {len(every)} with no final error: aborted)" if missing else "")
             )
@@ -983,14 +985,13 @@ class FlyReport:
         for c in ("compensated", "oracle"):
             if base is None or c not in self.results:
                 continue
-            e = np.array([f.final_error for f in self.results[c]])
-            b = np.array([f.final_error for f in base])
-            if [f.seed for f in self.results[c]] != [f.seed for f in base]:
+            # The seeds both flew to a final error (a run ended by a fault flew fewer).
+            mine = {f.seed: f.final_error for f in self.results[c]}
+            theirs = {f.seed: f.final_error for f in base}
+            seeds = [s for s in mine if s in theirs and np.isfinite([mine[s], theirs[s]]).all()]
+            if not seeds:
                 continue
-            both = np.isfinite(e) & np.isfinite(b)  # seeds where both have a final error
-            if not both.any():
-                continue
-            e, b = e[both], b[both]
+            e, b = np.array([mine[s] for s in seeds]), np.array([theirs[s] for s in seeds])
             wins, n = paired_wins(e, b)
             med, lo, hi = paired_difference_ci(e, b)
             out[c] = {
@@ -998,6 +999,7 @@ class FlyReport:
                 "seeds": n,
                 "median_delta_m": med,
                 "delta_ci_m": [lo, hi],
+                # over the paired seeds (the conditions' own medians when none is left out)
                 "median_ratio": float(np.median(e) / np.median(b)) if np.median(b) > 0 else None,
             }
         return out
@@ -1266,6 +1268,11 @@ def _fly_distributed(
 # --- tune -----------------------------------------------------------------------------------
 
 
+def _finite(errors: list[float] | None) -> list[float]:
+    """The final errors a flight reached (one aborted on its first frame has none)."""
+    return [e for e in errors or [] if math.isfinite(e)]
+
+
 @dataclass
 class TuneReport:
     """`vpm tune`: every configuration's rung and errors, the best, its held-apart check."""
@@ -1284,7 +1291,7 @@ class TuneReport:
     def at_least_as_good(self) -> bool | None:
         """The best's held-apart median is no worse than the given mission's (None: no
         held-apart seeds flown)."""
-        b, s = self.best.holdout, self.trials[0].holdout
+        b, s = _finite(self.best.holdout), _finite(self.trials[0].holdout)
         if not b or not s:
             return None
         return bool(np.median(b) <= np.median(s))
@@ -1305,7 +1312,7 @@ class TuneReport:
             )
         verdict = self.at_least_as_good
         if verdict is not None:
-            b, s = np.median(self.best.holdout), np.median(self.trials[0].holdout)
+            b, s = np.median(_finite(self.best.holdout)), np.median(_finite(self.trials[0].holdout))
             lines.append(
                 f"held-apart seeds {self.holdout_seeds[0]}..{self.holdout_seeds[-1]}: best "
                 f"{100 * b:.1f} cm against the mission's {100 * s:.1f} cm: "
