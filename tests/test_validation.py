@@ -131,6 +131,27 @@ def test_sitl_flight_replay_vpm_is_unbiased_and_flat_plate_is_not(tmp_path):
         ],
     )
     assert res.exit_code == 0, res.stderr
+    # Poses are stamped on arrival, the mocap latency after the glider was there: moved back
+    # by it they lie on the truth's path (unshifted they led φ by 8 ms, ~1 m/s² at the
+    # servo's rate limit).
+    from rerun.chunk import RrdReader
+
+    from vpm_taichi.flightcheck import read_recording
+
+    t_true, x_true = [], []
+    for c in RrdReader(out / "undisturbed-00.rrd").stream():
+        b = c.to_record_batch()
+        if c.entity_path == "/plots/state/x/truth" and "time" in b.schema.names:
+            t_true += (b.column("time").cast("int64").to_numpy() * 1e-9).tolist()
+            x_true += [v[0] for v in b.column("Scalars:scalars").to_pylist()]
+    order = np.argsort(t_true)
+    truth = {"t": np.asarray(t_true)[order], "x": np.asarray(x_true)[order]}
+    off = {}
+    for lag in (0.0, 0.008):
+        tr = read_recording(out / "undisturbed-00.rrd", lag)
+        inside = (tr.t > truth["t"][0]) & (tr.t < truth["t"][-1])
+        off[lag] = np.abs(tr.x - np.interp(tr.t, truth["t"], truth["x"]))[inside].mean()
+    assert off[0.008] < 0.25 * off[0.0]
     pooled = json.loads(js.read_text())["pooled"]
     assert abs(pooled["VPM"]["mean"]) < 0.5
     assert abs(pooled["flat plate"]["mean"]) > 2.0

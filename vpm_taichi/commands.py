@@ -1584,7 +1584,7 @@ def validate_flight(
             if p.suffix.lower() == ".csv":
                 trajs.append(fc.read_csv(p, m.glider.elevator_rate_max))
             else:
-                trajs.append(fc.read_recording(p))
+                trajs.append(fc.read_recording(p, m.controller.mocap_latency_s))
         except fc.FlightDataError as err:
             raise CommandError(str(err)) from None
     from . import runtime

@@ -187,8 +187,12 @@ def _servo(t: np.ndarray, cmd: np.ndarray, rate: float) -> np.ndarray:
     return phi
 
 
-def read_recording(path: Path) -> Trajectory:
-    """The raw mocap poses of a `vpm fly` recording, and φ (SITL truth, else the estimate)."""
+def read_recording(path: Path, mocap_latency: float = 0.0) -> Trajectory:
+    """The raw mocap poses of a `vpm fly` recording, and φ (SITL truth, else the estimate).
+    A pose is stamped on arrival, `mocap_latency` [s] after the glider was there, and φ at
+    the control tick: the poses are moved back by it, and φ read at their capture times
+    (unshifted, the replay paired each motion with φ 8 ms later: ~1 m/s² at the servo's
+    rate limit)."""
     from rerun.chunk import RrdReader
 
     series: dict[str, tuple[list, list]] = {}
@@ -235,6 +239,7 @@ def read_recording(path: Path) -> Trajectory:
         if not np.isfinite(v).all():
             raise FlightDataError(f"{path}: the {name} series is not finite")
     check_sampling(str(path), t)
+    t = t - mocap_latency
     return Trajectory(str(path), t, x, z, th, np.interp(t, tp, p))
 
 
