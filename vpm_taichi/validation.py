@@ -103,12 +103,18 @@ def impulsive_run(
     s_end=50.0,
     alpha_crit_deg=60.0,
     shed_offset="convective",
+    model: VPMParams | None = None,
 ):
     """Impulsive start at α, offset = core = frac·c: s = 2Ut/c (T,), the normal-force
-    coefficient C_N (T,), the result and the simulator."""
+    coefficient C_N (T,), the result and the simulator. With `model`, that model at
+    U·Δt/c = cfl instead (the other settings unused)."""
     c = glider.chord
     steps = int(round(s_end / 2 / cfl)) + 1
-    sim = _sim(glider, n_b, frac, cfl, 2 * steps + 2, alpha_crit_deg, shed_offset)
+    sim = (
+        _sim(glider, n_b, frac, cfl, 2 * steps + 2, alpha_crit_deg, shed_offset)
+        if model is None
+        else Simulator(glider, model, cfl * c / U)
+    )
     a = math.radians(alpha_deg)
     kin = impulsive_start(U, a, steps, sim.dt)
     res = sim.rollout(sim.initial_state(kin[0]), kinematics=kin)
@@ -117,18 +123,25 @@ def impulsive_run(
     return 2 * U * np.arange(steps) * sim.dt / c, res.force[0] @ n / q, res, sim
 
 
-def wagner_run(glider, n_b=20, frac=0.02, cfl=0.05, s_end=50.0, alpha_deg=5.0):
+def wagner_run(glider, n_b=20, frac=0.02, cfl=0.05, s_end=50.0, alpha_deg=5.0, model=None):
     """Impulsive start: s (T,), C_N / (2π sinα cosα) (T,), the result and the simulator."""
-    s, cn, res, sim = impulsive_run(glider, alpha_deg, n_b, frac, cfl, s_end)
+    s, cn, res, sim = impulsive_run(glider, alpha_deg, n_b, frac, cfl, s_end, model=model)
     a = math.radians(alpha_deg)
     return s, cn / (2 * math.pi * math.sin(a) * math.cos(a)), res, sim
 
 
-def harmonic_run(glider, motion: str, k: float, n_b=20, frac=0.02, cfl=0.05) -> complex:
-    """Ĉ_L / (ĥ/b) (plunge) or Ĉ_L / α̂ (pitch about c/4) of the model, last of 3 periods."""
+def harmonic_run(
+    glider, motion: str, k: float, n_b=20, frac=0.02, cfl=0.05, model: VPMParams | None = None
+) -> complex:
+    """Ĉ_L / (ĥ/b) (plunge) or Ĉ_L / α̂ (pitch about c/4) of the model, last of 3 periods
+    (with `model`: that model at U·Δt/c = cfl)."""
     c, b = glider.chord, glider.chord / 2
     periods = 3 if k > 0.2 else 2
-    sim = _sim(glider, n_b, frac, cfl, 1200)
+    sim = (
+        _sim(glider, n_b, frac, cfl, 1200)
+        if model is None
+        else Simulator(glider, model, cfl * c / U)
+    )
     om = k * U / b
     steps = int(round(periods * 2 * math.pi / om / sim.dt))
     t = np.arange(steps) * sim.dt
@@ -159,9 +172,10 @@ def operating_point(rep: TheoryReport, g: GliderParams, cfls=(0.2, 0.47)) -> Non
     """Wagner and Theodorsen (k = 0.2, 0.5) at the planner's U·Δt/c with the default model:
     Wagner within 8 / 4 / 2 / 2 % at s = 2, 4, 10, 20; amplitude 5 % (U·Δt/c = 0.2) or
     10 % (0.47), phase 5°. At 0.47 one step is s = 0.94: errors are taken at the nearest
-    sample against φ at that sample."""
+    sample against φ at that sample. The model is `VPMParams()` as it is (decay, N_w,max,
+    α_crit and the suction LEV criterion included), only Δt set."""
     for cfl in cfls:
-        s, ratio, _, _ = wagner_run(g, cfl=cfl, s_end=21.0)
+        s, ratio, _, _ = wagner_run(g, cfl=cfl, s_end=21.0, model=VPMParams())
         for sv, tol in ((2.0, 0.08), (4.0, 0.04), (10.0, 0.02), (20.0, 0.02)):
             s_at, m, phi = _nearest(s, ratio, sv)
             rep.add(
@@ -176,7 +190,7 @@ def operating_point(rep: TheoryReport, g: GliderParams, cfls=(0.2, 0.47)) -> Non
         amp_tol = 0.05 if cfl <= 0.2 else 0.10
         for motion, ref_fn in (("plunge", theory.plunge_lift), ("pitch", theory.pitch_lift)):
             for k in (0.2, 0.5):
-                y, r = harmonic_run(g, motion, k, cfl=cfl), ref_fn(k)
+                y, r = harmonic_run(g, motion, k, cfl=cfl, model=VPMParams()), ref_fn(k)
                 case = f"operating point U·Δt/c={cfl:g}, Theodorsen {motion}"
                 rep.add(
                     case, f"|C_L| ratio at k={k:g}", abs(y), abs(r), abs(y) / abs(r) - 1, amp_tol
@@ -475,11 +489,15 @@ def run_theory(glider: GliderParams | None = None, quick: bool = False) -> Theor
     u[:, 30:] = np.linspace(-5, 5, 4)[:, None]
     stk = kel.initial_state(x0)
     stk.inject_pair((2.0, -0.6), math.pi / 2, 0.28, 3.0, 0.03)
-    rk = kel.rollout(stk, u)
-    resid = float(np.abs(rk.total_circulation).max())
+    # After each whole step, cut, fade, convection and merging included (the kernel's own
+    # total is taken right after the solve, which makes it zero by construction).
+    resid = 0.0
+    for k in range(u.shape[1]):
+        kel.rollout(stk, u[:, k : k + 1])
+        resid = max(resid, float(np.abs(stk.total_circulation()).max()))
     rep.add(
         "Kelvin (decay, merging, LEV, pair)",
-        "max |Σ Γ| over 100 steps [m²/s]",
+        "max |Σ Γ| after each of 100 steps [m²/s]",
         resid,
         0.0,
         resid,
