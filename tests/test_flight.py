@@ -227,6 +227,27 @@ def test_the_sensor_hears_a_ring_fired_at_launch_at_once():
     assert log.trigger_t <= 0.05
 
 
+def test_in_real_time_the_launchers_readings_all_reach_the_trigger():
+    """The pty hands the 100 pre-launch readings over asynchronously: read without waiting,
+    none had arrived in half the real-time flights, so a ring fired before launch was heard
+    only in flight and entered the model 70 ms (0.5 m) behind. As in lock-step: all of them,
+    and the trigger fires on the launcher."""
+    from vpm_taichi import runtime
+
+    runtime.init("cpu", "f32", 1)  # as `vpm fly`: the planner process plans in f32
+    m = _mission()
+    sim = scenarios.simulator_for(m)
+    plan = flight.offline_plan(m, perching.PerchPlanner(sim, m.perch_settings()))
+    fast = flight.fly(m, condition="compensated", seed=0, fast=True, plan=plan, record_wake=False)
+    assert fast.trigger_t is not None and fast.trigger_t < 0.0  # this seed's ring: on the launcher
+    for _ in range(2):  # a race: lost in half the flights on a loaded machine, rarely idle
+        log = flight.fly(
+            m, condition="compensated", seed=0, fast=False, plan=plan, record_wake=False
+        )
+        assert sum(t < 0.0 for t, _ in log.pressure) == 100
+        assert log.trigger_t == pytest.approx(fast.trigger_t) and log.injected_t == 0.0
+
+
 FAULT_RUN = """
 import os, signal, subprocess, sys, time
 fault, mission, out, js = sys.argv[1:5]

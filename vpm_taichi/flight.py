@@ -414,7 +414,9 @@ class _Flight:
         readings = self.world.prelaunch_pressures()
         for _, p in readings:
             self.world.relay.send_pressure(p)
-        got = self.link.pressures(wait_for=len(readings) if self.fast else 0)
+        # All of them, in real time too: the pty hands them over asynchronously, and the
+        # launcher's wait has the time (it took 0 of 100 at once in half the flights).
+        got = self.link.pressures(wait_for=len(readings), timeout=1.0)
         for (t, _), p in zip(readings, got, strict=False):
             self.log.pressure.append((t, p))
             self.trigger.update(t, p)

@@ -161,12 +161,12 @@ class RelayLink:
                 return frames
             time.sleep(0.0002)
 
-    def pressures(self, wait_for: int = 0) -> list[float]:
+    def pressures(self, wait_for: int = 0, timeout: float = 0.05) -> list[float]:
         """Pressure readings [Pa] received since the last poll (STATUS frames are kept for
         `take_reports`). A PRESSURE or STATUS frame of the wrong length is dropped and counted
         in `malformed` (a flight never stops for one)."""
         out = []
-        for f in self.poll(wait_for):
+        for f in self.poll(wait_for, timeout):
             try:
                 if f.kind == PRESSURE:
                     out.append(f.pressure())
