@@ -977,7 +977,8 @@ class FlyReport:
 
     def _paired(self) -> dict:
         """Compensated and oracle against uncompensated, seed by seed (the same seeds fly
-        every condition: the same launch, operator and noise draws)."""
+        every condition: the same launch draws; the disturbed ones also share the operator's
+        and the noise draws)."""
         from .stats import paired_difference_ci, paired_wins
 
         base = self.results.get("uncompensated")
