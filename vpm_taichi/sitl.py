@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import os
+import select
 import threading
 import time
 import tty
@@ -85,15 +86,20 @@ class SimRelay:
         self._closed = threading.Event()
 
     def announce(self, period: float = 0.05, timeout: float = 10.0) -> None:
-        """Print READY until the controller's first frame arrives (pyserial flushes input
-        on open, and a Nano prints READY after the reset that the open causes)."""
+        """Print READY until the controller answers (pyserial flushes input on open, and a
+        Nano prints READY after the reset that the open causes). The link answers READY with
+        its CONFIG frame: once bytes wait here, stop (they are `pump`'s to read). Printing on
+        until the first command piled READY lines into the pty while the PC was busy, and the
+        pre-launch readings then found it full."""
 
         def repeat():
             deadline = time.monotonic() + timeout
             while not self.frames and not self._closed.is_set() and time.monotonic() < deadline:
                 try:
+                    if select.select([self.master], [], [], 0)[0]:
+                        return
                     os.write(self.master, b"READY vpm-relay sim\r\n")
-                except OSError:
+                except (OSError, ValueError):  # closed meanwhile
                     return
                 time.sleep(period)
 
