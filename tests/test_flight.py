@@ -621,3 +621,24 @@ def test_ctrl_c_while_the_planner_process_starts_is_ignored_by_it():
     proc.start()  # PlannerError if the child died
     proc.close()
     assert proc._proc.exitcode == 0
+
+
+def test_the_simulated_relay_stops_announcing_once_the_link_answers():
+    """READY repeats until the link answers with its CONFIG frame; repeating it until the
+    first command filled the pty while the PC was busy, and the pre-launch readings then
+    could not be written (BlockingIOError in a campaign trial)."""
+    import time
+
+    from vpm_taichi.hardware import ElevatorCalibration, RelayConfig, RelayLink
+    from vpm_taichi.sitl import SimRelay
+
+    relay = SimRelay(ElevatorCalibration(), 0.03, 2)
+    relay.announce()
+    link = RelayLink(RelayConfig(port=relay.path, ready_timeout_s=2.0))
+    link.open()
+    time.sleep(0.1)
+    link.port.reset_input_buffer()  # a READY written as the CONFIG arrived
+    time.sleep(0.4)  # 8 more READY lines at the relay's 50 ms period
+    assert link.port.in_waiting == 0
+    link.close()
+    relay.close()
