@@ -390,13 +390,17 @@ class TuneTrial:
 
     @property
     def median(self) -> float:
-        e = self._finite()
+        e = self.flown_errors
         return float(np.median(e)) if e else math.inf
 
-    def _finite(self) -> list[float]:
+    @property
+    def flown_errors(self) -> list[float]:
+        """The tuning seeds' final errors (a flight aborted on its first frame has none)."""
         return [v for v in self.errors.values() if math.isfinite(v)]
 
-    def _held(self) -> list[float]:
+    @property
+    def flown_holdout(self) -> list[float]:
+        """The held-apart seeds' final errors, the same way."""
         return [v for v in self.holdout or [] if math.isfinite(v)]
 
     def row(self) -> dict:
@@ -406,9 +410,9 @@ class TuneTrial:
             "rung": self.rung,
             "seeds": len(self.errors),
             "median_m": self.median,
-            "mean_m": float(np.mean(finite)) if (finite := self._finite()) else None,
+            "mean_m": float(np.mean(e)) if (e := self.flown_errors) else None,
             "aborted": self.aborted,
-            "holdout_median_m": float(np.median(held)) if (held := self._held()) else None,
+            "holdout_median_m": float(np.median(h)) if (h := self.flown_holdout) else None,
         }
 
 

@@ -576,8 +576,6 @@ def plan(
         sample_traj = planner.rollouts(base, last.samples, ring).traj
         stamp = run_stamp()
         out = out or LOG_DIR / f"plan-{stamp}.npz"
-        if out.suffix != ".npz":  # NumPy adds it; the path printed must be the one written
-            out = out.with_name(out.name + ".npz")
         log = log or LOG_DIR / f"plan-{stamp}.rrd"
         try:
             out.parent.mkdir(parents=True, exist_ok=True)
@@ -1269,11 +1267,6 @@ def _fly_distributed(
 # --- tune -----------------------------------------------------------------------------------
 
 
-def _finite(errors: list[float] | None) -> list[float]:
-    """The final errors a flight reached (one aborted on its first frame has none)."""
-    return [e for e in errors or [] if math.isfinite(e)]
-
-
 @dataclass
 class TuneReport:
     """`vpm tune`: every configuration's rung and errors, the best, its held-apart check."""
@@ -1292,7 +1285,7 @@ class TuneReport:
     def at_least_as_good(self) -> bool | None:
         """The best's held-apart median is no worse than the given mission's (None: no
         held-apart seeds flown)."""
-        b, s = _finite(self.best.holdout), _finite(self.trials[0].holdout)
+        b, s = self.best.flown_holdout, self.trials[0].flown_holdout
         if not b or not s:
             return None
         return bool(np.median(b) <= np.median(s))
@@ -1313,7 +1306,7 @@ class TuneReport:
             )
         verdict = self.at_least_as_good
         if verdict is not None:
-            b, s = np.median(_finite(self.best.holdout)), np.median(_finite(self.trials[0].holdout))
+            b, s = np.median(self.best.flown_holdout), np.median(self.trials[0].flown_holdout)
             lines.append(
                 f"held-apart seeds {self.holdout_seeds[0]}..{self.holdout_seeds[-1]}: best "
                 f"{100 * b:.1f} cm against the mission's {100 * s:.1f} cm: "
