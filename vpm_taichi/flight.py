@@ -326,6 +326,7 @@ class _Flight:
         self.oracle_done = False
         self.event: str | None = None  # the ring entered the model: replan at once
         self.t_prev: float | None = None  # the previous frame's time (elevator integration)
+        self.t0_wall = 0.0  # perf_counter at launch (real time: the flight's clock)
 
     def run(self, on_armed=None) -> None:
         t0_wall, last_wall = time.perf_counter(), None
@@ -342,6 +343,7 @@ class _Flight:
                 on_armed("launch: the simulated glider leaves the launcher")
         self.heard_before_launch()
         k = 0
+        self.t0_wall = t0_wall
         while (frames := self.poses(k, t0, t0_wall)) is not None:
             if not self.estimate(k, frames):
                 break
@@ -523,7 +525,9 @@ class _Flight:
         self.link.send_elevator(self.phi_cmd)
         self.est.command(t, self.phi_cmd)
         if self.world is not None:
-            self.world.relay.pump(t, expect=self.link.sent if self.fast else None)
+            # real time: the frame reaches the relay when written, after this tick's work
+            sent_t = t if self.fast else time.perf_counter() - self.t0_wall
+            self.world.relay.pump(sent_t, expect=self.link.sent if self.fast else None)
         log.t.append(t)
         log.estimate.append(x_hat)
         log.reference.append(_reference(self.nmpc, t))

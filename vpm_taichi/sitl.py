@@ -10,6 +10,7 @@ the flow at its position.
 
 from __future__ import annotations
 
+import bisect
 import math
 import os
 import select
@@ -21,7 +22,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from . import numpy_model
-from .glider import PHI, THETA, GliderParams, X, Z
+from .glider import PHI, THETA, THETADOT, XDOT, ZDOT, GliderParams, X, Z
 from .hardware import ElevatorCalibration
 from .model import Ring, VPMParams, pair_positions, ring_pair
 from .protocol import CHANNELS, FrameDecoder, ProtocolError, encode_pressure
@@ -70,6 +71,9 @@ class WorldSetup:
     cannon: RingCannon | None = None
 
 
+FAILSAFE_S = 0.1  # the relay holds neutral this long after the last valid frame
+
+
 class SimRelay:
     """The relay at the master side of a pty: what the controller's serial port talks to."""
 
@@ -80,7 +84,8 @@ class SimRelay:
         os.set_blocking(self.master, False)
         self.calibration, self.latency, self.channel = calibration, latency, channel
         self.decoder = FrameDecoder()
-        self.pulses: list[tuple[float, int]] = []  # (time it acts, µs)
+        self.act_t: list[float] = []  # when each frame's elevator pulse acts [s], ascending
+        self.act_us: list[int] = []  # that pulse [µs]
         self.frames = 0
         self.seq = 0
         self._closed = threading.Event()
@@ -127,16 +132,34 @@ class SimRelay:
                 except ProtocolError:
                     continue  # as the firmware: only a frame with channels acts
                 if len(pulses) >= self.channel:
-                    self.pulses.append((t + self.latency, pulses[self.channel - 1]))
+                    self.act_t.append(t + self.latency)
+                    self.act_us.append(pulses[self.channel - 1])
                 self.frames += 1
 
     def target(self, t: float) -> float:
         """Elevator target φ at time t; neutral before the first frame and 100 ms after the
         last one that acted (failsafe)."""
-        acting = [(ta, us) for ta, us in self.pulses if ta <= t]
-        if not acting or t - acting[-1][0] > 0.1:
+        i = bisect.bisect_right(self.act_t, t)
+        if i == 0 or t - self.act_t[i - 1] > FAILSAFE_S:
             return self.calibration.angle(self.calibration.neutral_us)
-        return self.calibration.angle(acting[-1][1])
+        return self.calibration.angle(self.act_us[i - 1])
+
+    def servo(self, phi: float, t0: float, t1: float, rate_max: float) -> float:
+        """The servo's angle at t1 from φ at t0: towards the target at up to `rate_max`,
+        the target changing within the interval where a frame acts or the failsafe takes
+        over (a truth step is longer than the gap between frames)."""
+        t = t0
+        while t < t1:
+            i = bisect.bisect_right(self.act_t, t)
+            nxt = t1
+            if i < len(self.act_t):
+                nxt = min(nxt, self.act_t[i])
+            if i > 0 and self.act_t[i - 1] + FAILSAFE_S > t:
+                nxt = min(nxt, self.act_t[i - 1] + FAILSAFE_S)
+            reach = rate_max * (nxt - t)
+            phi += float(np.clip(self.target(0.5 * (t + nxt)) - phi, -reach, reach))
+            t = nxt
+        return phi
 
     def send_pressure(self, pascal: float) -> None:
         os.write(self.master, encode_pressure(pascal, self.seq))
@@ -181,12 +204,17 @@ class SimWorld:
         self.setup = setup
         g, s = setup.glider, setup.config
         self.truth = truth_simulator(setup)
-        self.x0 = np.asarray(setup.launch_state, float) + rng.normal(0.0, 1.0, 7) * np.asarray(
+        # One stream per kind of draw, so that a condition without a ring (undisturbed)
+        # shares the launch, mocap and pressure draws of the disturbed ones on its seed, and
+        # the flight's draws do not depend on how many pre-launch readings were taken.
+        launch, operator, self._mocap_rng, self._pressure_rng, self._prelaunch_rng = (
+            np.random.default_rng(child) for child in rng.bit_generator.seed_seq.spawn(5)
+        )
+        self.x0 = np.asarray(setup.launch_state, float) + launch.normal(0.0, 1.0, 7) * np.asarray(
             s.launch_std
         )
         self.state = self.truth.initial_state(self.x0)
         self.t = 0.0
-        self.rng = rng
         self.rate_max = g.elevator_rate_max
         self.history = [(0.0, self.state.glider[0].copy())]
         self.history_t = [0.0]
@@ -194,15 +222,12 @@ class SimWorld:
         c = setup.cannon
         self.ring = None
         if disturbed and c is not None:
-            t_fire = c.inject_time + rng.normal(0.0, s.operator_jitter_s)
+            t_fire = c.inject_time + operator.normal(0.0, s.operator_jitter_s)
             self.ring = RingShot(t_fire, c.ring)
         self.fired = False
         if self.ring is not None and self.ring.t_fire <= 0.0:  # fired before launch
             self.truth.inject(self.state, self.ring_now(0.0))
             self.fired = True
-        # the sensor's readings before launch: their own stream, so that the flight's draws
-        # (launch, mocap, pressure in flight) do not depend on how many were taken
-        self._prelaunch_rng = np.random.default_rng(rng.bit_generator.seed_seq.spawn(1)[0])
 
     def prelaunch_pressures(self, n: int = PRELAUNCH_READINGS) -> list[tuple[float, float]]:
         """The pressure sensor's last `n` readings (t [s], Pa) before launch, at 100 Hz: the
@@ -228,25 +253,28 @@ class SimWorld:
 
     def advance(self, t_to: float) -> None:
         """Step the truth glider until its time covers t_to (poses are interpolated within a
-        step); the servo follows the relay's target at its rate."""
+        step); over each step the elevator moves as the servo does (`SimRelay.servo`)."""
         dt = self.truth.dt
         while self.t < t_to - 1e-9:
             if self.ring is not None and not self.fired and self.t >= self.ring.t_fire:
                 # where it has flown since it was fired (within this step, or before launch)
                 self.truth.inject(self.state, self.ring_now(self.t))
                 self.fired = True
-            phi = self.state.glider[0, PHI]
-            u = np.clip((self.relay.target(self.t) - phi) / dt, -self.rate_max, self.rate_max)
+            phi = float(self.state.glider[0, PHI])
+            u = (self.relay.servo(phi, self.t, self.t + dt, self.rate_max) - phi) / dt
             self.truth.rollout(self.state, np.array([u]))
             self.t += dt
             self.history.append((self.t, self.state.glider[0].copy()))
             self.history_t.append(self.t)
 
     def truth_at(self, t: float) -> np.ndarray:
-        """Truth glider state at time t (linear between truth steps)."""
+        """Truth glider state at time t (linear between truth steps; before launch, on the
+        launcher's rail at the launch velocity)."""
         i = int(np.searchsorted(self.history_t, t))
         if i <= 0:
-            return self.history[0][1]
+            x = self.history[0][1].copy()
+            x[[X, Z, THETA]] += (t - self.history_t[0]) * x[[XDOT, ZDOT, THETADOT]]
+            return x
         if i >= len(self.history_t):
             return self.history[-1][1]
         (t0, a), (t1, b) = self.history[i - 1], self.history[i]
@@ -257,14 +285,18 @@ class SimWorld:
         """The pose mocap reports at t: the truth `latency` earlier, with noise."""
         s = self.setup.config
         x = self.truth_at(t - s.mocap_latency_s)
-        n = self.rng.normal(0.0, 1.0, 3) * [s.mocap_noise_m, s.mocap_noise_m, s.mocap_noise_rad]
+        n = self._mocap_rng.normal(0.0, 1.0, 3) * [
+            s.mocap_noise_m,
+            s.mocap_noise_m,
+            s.mocap_noise_rad,
+        ]
         return float(x[X] + n[0]), float(x[Z] + n[1]), float(x[THETA] + n[2])
 
     def pressure(self) -> float:
         """The pressure sensor's reading [Pa] (at the cannon's sensor position)."""
         c = self.setup.cannon
         if c is None:
-            return float(self.rng.normal(0.0, self.setup.config.pressure_noise_pa))
+            return float(self._pressure_rng.normal(0.0, self.setup.config.pressure_noise_pa))
         return self.pressure_at(c.sensor_position, c.sensor_facing)
 
     def pressure_at(self, position: tuple[float, float], facing: float) -> float:
@@ -272,7 +304,7 @@ class SimWorld:
         `position` whose outward normal is along `facing` [rad], with its noise [Pa]."""
         p = np.array([[position]], self.state.vortices.dtype)
         u = numpy_model.free_velocity(p, self.state.vortices)[0, 0]
-        noise = self.rng.normal(0.0, self.setup.config.pressure_noise_pa)
+        noise = self._pressure_rng.normal(0.0, self.setup.config.pressure_noise_pa)
         return float(self._stagnation(u, facing) + noise)
 
     def _stagnation(self, u: np.ndarray, facing: float) -> float:
