@@ -13,6 +13,7 @@ from vpm_taichi.protocol import encode_channels
 from vpm_taichi.sitl import FAILSAFE_S, SimRelay, SimWorld
 
 RATE = 13.0  # servo rate limit [rad/s]
+LIMITS = (-0.9473, 0.4463)  # elevator range [rad]
 
 
 def _relay_with(frames: list[tuple[float, int]], latency: float = 0.0) -> SimRelay:
@@ -29,15 +30,16 @@ def test_the_servo_follows_a_frame_that_acts_within_a_truth_step():
     """A frame acting 7.5 ms before the end of a 10 ms step moves the elevator for those
     7.5 ms at the rate limit (read only at the step's start it would not move at all)."""
     cal = ElevatorCalibration()
-    relay = _relay_with([(0.0, 1500), (0.0025, 1800)], latency=0.01)  # act at 0.01, 0.0125
+    relay = _relay_with([(0.0, 1500), (0.0025, 1700)], latency=0.01)  # act at 0.01, 0.0125
     neutral = cal.angle(1500)
-    goal = cal.angle(1800)
+    goal = cal.angle(1700)
+    assert LIMITS[0] < goal < LIMITS[1]
     assert abs(goal - neutral) > RATE * 0.0075  # the servo cannot get there in the step
-    phi = relay.servo(neutral, 0.01, 0.02, RATE)
+    phi = relay.servo(neutral, 0.01, 0.02, RATE, LIMITS)
     assert phi - neutral == pytest.approx(np.sign(goal - neutral) * RATE * 0.0075, rel=1e-12)
-    # reached by 0.0125 + 44 ms and held until the failsafe, 100 ms after the last frame acted
-    assert relay.servo(neutral, 0.01, 0.1, RATE) == pytest.approx(goal, abs=1e-15)
-    assert relay.servo(neutral, 0.01, 0.2, RATE) == pytest.approx(neutral, abs=1e-15)
+    # reached and held until the failsafe, 100 ms after the last frame acted
+    assert relay.servo(neutral, 0.01, 0.1, RATE, LIMITS) == pytest.approx(goal, abs=1e-15)
+    assert relay.servo(neutral, 0.01, 0.2, RATE, LIMITS) == pytest.approx(neutral, abs=1e-15)
     relay.close()
 
 
@@ -46,7 +48,7 @@ def test_the_servo_returns_to_neutral_when_the_failsafe_acts_within_a_step():
     relay = _relay_with([(0.0, 1700)])
     held = cal.angle(1700)
     t_fs = FAILSAFE_S
-    phi = relay.servo(held, t_fs - 0.002, t_fs + 0.003, RATE)  # 3 ms of it in the step
+    phi = relay.servo(held, t_fs - 0.002, t_fs + 0.003, RATE, LIMITS)  # 3 ms of it in the step
     assert phi - held == pytest.approx(np.sign(cal.angle(1500) - held) * RATE * 0.003, rel=1e-9)
     relay.close()
 
@@ -92,3 +94,35 @@ def test_conditions_on_a_seed_share_their_launch_mocap_and_pressure_draws():
     assert [before[0][i] for i in early] == [before[1][i] for i in early]
     for w in worlds:
         w.close()
+
+
+def test_the_servo_stops_at_the_elevator_limit():
+    """A pulse past the range (µs rounding puts the limit's pulse ~1 mrad beyond it) moves
+    the servo only to the limit."""
+    cal = ElevatorCalibration()
+    over = cal.pulse(1.2 * LIMITS[1])
+    relay = _relay_with([(0.0, over)])
+    assert cal.angle(over) > LIMITS[1]
+    end = relay.servo(cal.angle(1500), 0.0, 0.09, RATE, LIMITS)
+    assert end == LIMITS[1]
+    relay.close()
+
+
+def test_a_frame_acting_within_a_step_already_taken_is_not_lost():
+    """With a link faster than a truth step (the ideal world: no latency, 10 ms truth), the
+    step that covers a pose is taken before the frame sent on it arrives; it is taken again
+    with the frame, so the elevator moves from the moment the frame acts."""
+    m = load_mission("perch.yaml")
+    s = _quiet(m)
+    setup = replace(s, config=replace(s.config, link_latency_s=0.0, truth_dt=0.01))
+    world = SimWorld(setup, np.random.default_rng(0), disturbed=False)
+    cal = setup.calibration
+    phi0 = float(world.x0[3])
+    world.advance(0.004)  # takes the step [0, 10 ms]
+    up = cal.pulse(phi0 + 0.3)
+    os.write(world.relay.slave, encode_channels([1500, up, 1500, 1500, 1500, 1500, 1500, 1500], 0))
+    world.relay.pump(0.004, expect=1, timeout=1.0)  # acts at 4 ms, within that step
+    world.advance(0.012)
+    phi = world.truth_at(0.01)[3]
+    assert phi - phi0 == pytest.approx(RATE * 0.006, rel=1e-9)
+    world.close()

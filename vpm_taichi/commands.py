@@ -975,8 +975,8 @@ class FlyReport:
 
     def _paired(self) -> dict:
         """Compensated and oracle against uncompensated, seed by seed (the same seeds fly
-        every condition: the same launch draws; the disturbed ones also share the operator's
-        and the noise draws)."""
+        every condition: the same launch, mocap and pressure noise draws, and the disturbed
+        ones the same firing time)."""
         from .stats import paired_difference_ci, paired_wins
 
         base = self.results.get("uncompensated")

@@ -327,6 +327,7 @@ class _Flight:
         self.event: str | None = None  # the ring entered the model: replan at once
         self.t_prev: float | None = None  # the previous frame's time (elevator integration)
         self.t0_wall = 0.0  # perf_counter at launch (real time: the flight's clock)
+        self.world_s = 0.0  # real-time SITL: this tick's wall time in the simulated world
 
     def run(self, on_armed=None) -> None:
         t0_wall, last_wall = time.perf_counter(), None
@@ -376,8 +377,11 @@ class _Flight:
             t = k * self.frame_dt if self.fast else time.perf_counter() - t0_wall
             if t > self.t_end + 1e-9:
                 return None
+            w0 = time.perf_counter()
             self.world.advance(t)
-            return [(t, *self.world.mocap(t))]
+            frame = (t, *self.world.mocap(t))
+            self.world_s = time.perf_counter() - w0
+            return [frame]
         got = self.mocap.next_poses(timeout=self.cfg.stale_mocap_s)
         frames = [(p.t - t0, p.x, p.z, p.theta) for p in got if p.t - t0 <= self.t_end]
         return frames or None
@@ -440,7 +444,9 @@ class _Flight:
         world, log = self.world, self.log
         sent = 0
         if world is not None and t >= self.next_pressure:
+            w0 = time.perf_counter()
             world.relay.send_pressure(world.pressure())
+            self.world_s += time.perf_counter() - w0
             self.next_pressure += 0.01
             sent = 1
         for p in self.link.pressures(wait_for=sent if self.fast else 0):
@@ -526,7 +532,8 @@ class _Flight:
         self.est.command(t, self.phi_cmd)
         if self.world is not None:
             # real time: the frame reaches the relay when written, after this tick's work
-            sent_t = t if self.fast else time.perf_counter() - self.t0_wall
+            # (less the simulated world's own: on hardware there is none)
+            sent_t = t if self.fast else time.perf_counter() - self.t0_wall - self.world_s
             self.world.relay.pump(sent_t, expect=self.link.sent if self.fast else None)
         log.t.append(t)
         log.estimate.append(x_hat)

@@ -26,7 +26,7 @@ from .glider import PHI, THETA, THETADOT, XDOT, ZDOT, GliderParams, X, Z
 from .hardware import ElevatorCalibration
 from .model import Ring, VPMParams, pair_positions, ring_pair
 from .protocol import CHANNELS, FrameDecoder, ProtocolError, encode_pressure
-from .rollout import Simulator
+from .rollout import BatchState, Simulator
 
 
 @dataclass(frozen=True)
@@ -144,10 +144,13 @@ class SimRelay:
             return self.calibration.angle(self.calibration.neutral_us)
         return self.calibration.angle(self.act_us[i - 1])
 
-    def servo(self, phi: float, t0: float, t1: float, rate_max: float) -> float:
+    def servo(
+        self, phi: float, t0: float, t1: float, rate_max: float, limits: tuple[float, float]
+    ) -> float:
         """The servo's angle at t1 from φ at t0: towards the target at up to `rate_max`,
-        the target changing within the interval where a frame acts or the failsafe takes
-        over (a truth step is longer than the gap between frames)."""
+        within the elevator's `limits` (a pulse rounded to whole µs may ask ~1 mrad past
+        them), the target changing within the interval where a frame acts or the failsafe
+        takes over (a truth step is longer than the gap between frames)."""
         t = t0
         while t < t1:
             i = bisect.bisect_right(self.act_t, t)
@@ -157,7 +160,8 @@ class SimRelay:
             if i > 0 and self.act_t[i - 1] + FAILSAFE_S > t:
                 nxt = min(nxt, self.act_t[i - 1] + FAILSAFE_S)
             reach = rate_max * (nxt - t)
-            phi += float(np.clip(self.target(0.5 * (t + nxt)) - phi, -reach, reach))
+            goal = min(max(self.target(0.5 * (t + nxt)), limits[0]), limits[1])
+            phi += min(max(goal - phi, -reach), reach)
             t = nxt
         return phi
 
@@ -207,8 +211,16 @@ class SimWorld:
         # One stream per kind of draw, so that a condition without a ring (undisturbed)
         # shares the launch, mocap and pressure draws of the disturbed ones on its seed, and
         # the flight's draws do not depend on how many pre-launch readings were taken.
+        # (Children by their keys, not `spawn`, which counts the calls: a second world from
+        # the same generator would draw other values.)
+        seq = rng.bit_generator.seed_seq
         launch, operator, self._mocap_rng, self._pressure_rng, self._prelaunch_rng = (
-            np.random.default_rng(child) for child in rng.bit_generator.seed_seq.spawn(5)
+            np.random.default_rng(
+                np.random.SeedSequence(
+                    seq.entropy, spawn_key=(*seq.spawn_key, i), pool_size=seq.pool_size
+                )
+            )
+            for i in range(5)
         )
         self.x0 = np.asarray(setup.launch_state, float) + launch.normal(0.0, 1.0, 7) * np.asarray(
             s.launch_std
@@ -216,6 +228,9 @@ class SimWorld:
         self.state = self.truth.initial_state(self.x0)
         self.t = 0.0
         self.rate_max = g.elevator_rate_max
+        self.limits = (g.elevator_min, g.elevator_max)
+        # the last step taken: its start, the state before it, how many frames it knew
+        self._taken: tuple[float, BatchState, int] | None = None
         self.history = [(0.0, self.state.glider[0].copy())]
         self.history_t = [0.0]
         self.relay = SimRelay(setup.calibration, s.link_latency_s, setup.elevator_channel)
@@ -254,22 +269,42 @@ class SimWorld:
     def advance(self, t_to: float) -> None:
         """Step the truth glider until its time covers t_to (poses are interpolated within a
         step); over each step the elevator moves as the servo does (`SimRelay.servo`)."""
-        dt = self.truth.dt
+        self._retake_overtaken_step()
         while self.t < t_to - 1e-9:
             if self.ring is not None and not self.fired and self.t >= self.ring.t_fire:
                 # where it has flown since it was fired (within this step, or before launch)
                 self.truth.inject(self.state, self.ring_now(self.t))
                 self.fired = True
-            phi = float(self.state.glider[0, PHI])
-            u = (self.relay.servo(phi, self.t, self.t + dt, self.rate_max) - phi) / dt
-            self.truth.rollout(self.state, np.array([u]))
-            self.t += dt
-            self.history.append((self.t, self.state.glider[0].copy()))
-            self.history_t.append(self.t)
+            self._taken = (self.t, self.state.copy(), len(self.relay.act_t))
+            self._step()
+
+    def _step(self) -> None:
+        dt = self.truth.dt
+        phi = float(self.state.glider[0, PHI])
+        u = (self.relay.servo(phi, self.t, self.t + dt, self.rate_max, self.limits) - phi) / dt
+        self.truth.rollout(self.state, np.array([u]))
+        self.t += dt
+        self.history.append((self.t, self.state.glider[0].copy()))
+        self.history_t.append(self.t)
+
+    def _retake_overtaken_step(self) -> None:
+        """A frame written after the last step was taken that acts within it (a link faster
+        than a truth step, as in the ideal world): take that step again, with the frame."""
+        if self._taken is None:
+            return
+        t0, before, known = self._taken
+        if not any(ta < self.t for ta in self.relay.act_t[known:]):
+            return
+        self.history.pop()
+        self.history_t.pop()
+        self.t, self.state = t0, before.copy()
+        self._taken = (t0, before, len(self.relay.act_t))
+        self._step()
 
     def truth_at(self, t: float) -> np.ndarray:
         """Truth glider state at time t (linear between truth steps; before launch, on the
         launcher's rail at the launch velocity)."""
+        self._retake_overtaken_step()
         i = int(np.searchsorted(self.history_t, t))
         if i <= 0:
             x = self.history[0][1].copy()
