@@ -294,6 +294,11 @@ def test_fly_refuses_a_plan_of_another_step_or_horizon_and_a_box_without_the_lau
     plan.save(p)
     res = runner.invoke(app, ["fly", "--fast", "--plan", str(p), "--out", str(tmp_path / "o")])
     assert "made with dt = 0.005 s over 77 steps" in _one_line_error(res)
+    # a plan without its fitted A, B (an older file): the delay predictor cannot use it
+    old = Plan(0.01, np.zeros((78, 7)), np.zeros(77), np.zeros((77, 7)), np.zeros(77), [1.0], {})
+    old.save(p)
+    res = runner.invoke(app, ["fly", "--fast", "--plan", str(p), "--out", str(tmp_path / "o")])
+    assert "has no fitted model (A, B)" in _one_line_error(res)
     box = tmp_path / "box.yaml"
     box.write_text("controller: {safety_box: [100, 101, 100, 101]}\n")
     res = runner.invoke(app, ["fly", "--fast", "-m", str(box), "--out", str(tmp_path / "b")])

@@ -47,3 +47,24 @@ def test_estimator_state_layout():
     assert x[[0, 1, 2]] == pytest.approx([7 * t, -0.5 * t, 0.2 * t], abs=1e-6)
     assert x[[4, 5, 6]] == pytest.approx([7.0, -0.5, 0.2], abs=1e-6)
     assert x[3] == 0.0
+
+
+def test_two_poses_arriving_together_after_a_stall_do_not_wreck_the_rate():
+    """Poses are stamped on arrival: one held up 8 ms and the next 0.3 ms behind it (a GIL or
+    network stall) gave the tracker a 0.3 ms interval, and ~100 m/s of velocity error."""
+    period = 1 / 120
+    errors = {}
+    for floor in (0.0, 0.5 * period):
+        f = AlphaBetaGamma(0.5, min_interval=floor)
+        arrivals = [k * period for k in range(60)]
+        arrivals[40] += 0.008  # late …
+        arrivals[41] = arrivals[40] + 0.0003  # … and the next one right behind it
+        worst = 0.0
+        for k, t in enumerate(arrivals):
+            f.update(t, 7.0 * k * period)  # the pose at its capture time
+            if k >= 40:
+                worst = max(worst, abs(f.v - 7.0))
+        errors[floor] = worst
+    assert errors[0.0] > 50.0  # the failure this guards against
+    # bounded by the stamp error itself: 8 ms of 7 m/s over a half-period interval
+    assert errors[0.5 * period] < 8.0

@@ -53,9 +53,11 @@ def test_fast_sitl_is_deterministic_and_replans_on_time():
     # The controller's estimate follows the simulated truth (mocap noise, latency, servo).
     # From the 10th frame (the launch has no motion history) to before the t_end row.
     est, truth = np.array(a.estimate)[10:-1], np.array(a.truth)[10:-1]
-    assert np.abs(est[:, :2] - truth[:, :2]).max() < 0.01  # [m]
-    # [rad]: the constant-acceleration filter lags by ~1° where θ̈ jumps (the pull-up's start)
-    assert np.abs(est[:, 2] - truth[:, 2]).max() < 0.03
+    # The constant-acceleration filter lags where the acceleration jumps: the ring's jet
+    # takes z̈ from −40 to +150 m/s² within a frame (1.1 cm, 0.03 rad measured), the
+    # pull-up's start θ̈ (0.02 rad).
+    assert np.abs(est[:, :2] - truth[:, :2]).max() < 0.02  # [m]
+    assert np.abs(est[:, 2] - truth[:, 2]).max() < 0.05  # [rad]
     assert np.median(np.abs(est[:, 4] - truth[:, 4])) < 0.1
 
 

@@ -117,6 +117,43 @@ def test_unplugged_port_is_a_one_line_error_and_close_still_works():
     link.close()  # best effort neutral, no exception
 
 
+def test_a_write_descheduled_past_its_timeout_is_not_a_lost_link(monkeypatch):
+    """pyserial times the whole write call: a process descheduled for longer than the write
+    timeout (a loaded machine) raised 'Write timeout' after its bytes had gone out, and the
+    flight aborted as if the link were wedged (one flight in 80 of a campaign on 2 cores)."""
+    import serial.serialposix as posix
+
+    dev = FakeRelay(pressures=())
+    dev.start()
+    link = RelayLink(RelayConfig(port=dev.path, ready_timeout_s=2.0))
+    link.open()
+    real_write, fd = os.write, link.port.fileno()
+    stalls = []
+
+    def write_then_stall(f, data):  # the OS took the bytes, then ran something else
+        n = real_write(f, data)
+        if f == fd and not stalls:
+            stalls.append(n)
+            time.sleep(2 * link.config.write_timeout_s)
+        return n
+
+    monkeypatch.setattr(posix.os, "write", write_then_stall)
+    link.send_elevator(0.2)  # no HardwareError
+    monkeypatch.undo()
+    link.send_elevator(-0.1)
+    deadline = time.monotonic() + 2.0
+    while time.monotonic() < deadline and len(dev.frames) < 3:
+        time.sleep(0.01)
+    cal = ElevatorCalibration()
+    assert stalls and [f.channels()[1] for f in dev.frames[:3]] == [
+        cal.pulse(0.2),
+        cal.pulse(0.2),  # sent again: harmless, the same frame
+        cal.pulse(-0.1),
+    ]
+    link.close()
+    dev.unplug()
+
+
 def test_a_wedged_link_ends_the_flight_in_one_line_instead_of_hanging():
     """The relay stops taking bytes (a stalled USB adapter): once the pty's buffer is full a
     write would block for ever; it must become HardwareError within the write timeout, and

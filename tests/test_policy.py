@@ -38,6 +38,41 @@ def _true_blocks(n):
     return a_hat, b_hat
 
 
+def _sampled_system(n=40, k=400, noise=1e-3, seed=1):
+    rng = np.random.default_rng(seed)
+    a_hat, b_hat = _true_blocks(n)
+    A, B = assemble(a_hat, b_hat, DT)
+    nominal = np.zeros((n + 1, NX))
+    nominal[0] = [0, 0, 0.2, -0.1, 6.5, -0.5, 0.3]
+    u_nom = np.sin(np.arange(n) * 0.3)
+    for i in range(n):
+        nominal[i + 1] = nominal[i] + 0.01 * np.arange(NX)
+        nominal[i + 1, PHI] = nominal[i, PHI] + DT * u_nom[i]
+    x = np.repeat(nominal[None], k, 0).copy()
+    x[:, 0] += rng.normal(0, 0.05, (k, NX))
+    du = rng.normal(0, 2.0, (k, n))
+    for i in range(n):
+        dx = x[:, i] - nominal[i]
+        dx_next = dx @ A[i].T + du[:, i : i + 1] @ B[i].T
+        dx_next[:, [XDOT, ZDOT, THETADOT]] += DT * rng.normal(0, noise, (k, 3))
+        x[:, i + 1] = nominal[i + 1] + dx_next
+    return nominal, x
+
+
+def test_a_diverged_sample_drops_out_of_the_fit_where_it_is_not_finite():
+    """One perturbed rollout that diverges (NaN from step 12) must not take the whole fit,
+    and the replan with it: from there the fit is the one without that sample."""
+    nominal, x = _sampled_system()
+    bad = x.copy()
+    bad[7, 13:] = np.nan
+    with_nan = fit_least_squares(nominal, bad, DT)
+    without = fit_least_squares(nominal, np.delete(x, 7, axis=0), DT)
+    assert np.isfinite(with_nan.A).all() and np.isfinite(with_nan.residual).all()
+    np.testing.assert_allclose(with_nan.A[12:], without.A[12:], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(with_nan.residual[12:], without.residual[12:], rtol=1e-9)
+    assert not np.allclose(with_nan.A[:12], without.A[:12], rtol=1e-12, atol=0)  # used there
+
+
 def test_least_squares_recovers_a_known_linear_system_and_keeps_its_zeros():
     n, k, noise = 40, 400, 1e-3
     rng = np.random.default_rng(1)

@@ -1109,6 +1109,13 @@ def fly(
                 f"--plan {plan_file}: made with dt = {plan0.dt:g} s over "
                 f"{len(plan0.u_nominal)} steps; mission {mission} flies dt = {dt:g} s over {steps}"
             )
+        if plan0.A is None and m.controller.link_latency_s > 0.5 * dt + 1e-12:  # d > 0
+            # without them the delay predictor would coast on kinematics alone (no gravity,
+            # no lift): 15 rad/s of median command error on a perch's nominal
+            raise CommandError(
+                f"--plan {plan_file}: has no fitted model (A, B), which the link latency's "
+                "delay predictor needs: make it again with vpm plan"
+            )
     if m.backend == "hardware" and (trials > 1 or condition in ("all", "oracle")):
         raise CommandError("--trials and --condition all/oracle are for backend: sim")
     if m.backend == "hardware" and distributed:

@@ -32,7 +32,7 @@ import math
 import multiprocessing as mp
 import signal
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -135,6 +135,7 @@ def replan(
         prefix = applied_rates(tail, planner.sim.dt)
     mean = shift(req.mean, latency_steps, remaining)
     plan = planner.plan(state, mean, iterations=iterations, prefix=prefix)
+    plan = replace(plan, mppi=None)  # its samples (~0.5 MB) need not cross the pipe
     xf = plan.x_nominal[-1]
     return ReplanReply(
         req.id,
@@ -250,12 +251,19 @@ class NMPC:
                 break
         return u
 
+    def acting_step(self, t: float) -> int:
+        """The first model step over which a command sent at t acts (`actuated_rate`'s rule:
+        the step whose middle minus the link latency is at or after t)."""
+        return math.ceil((t + self.config.link_latency_s) / self.dt - 0.5 - 1e-9)
+
     def predict(self, t: float, x_hat: np.ndarray) -> tuple[int, np.ndarray]:
-        """(k + d, x̂_{k+d|k}): the state when a command sent now acts, from the estimate at
-        t (step k) through each step's fitted A_j, B_j with the rates in flight."""
+        """(j, x̂_{j|k}): the step j a command sent now acts at and the state then, from the
+        estimate at step k's time (k·Δt ≤ t) through each step's fitted A_i, B_i with the
+        rates in flight. x_hat is the estimate at t (the latest frame, already observed)."""
         k = int(t / self.dt + 1e-9)
-        x = np.asarray(x_hat, float).copy()
-        for j in range(k, k + self.delay):
+        acts = self.acting_step(t)
+        x = self.estimate_at(k * self.dt) if self.frames else np.asarray(x_hat, float).copy()
+        for j in range(k, acts):
             pol = self._covering(j)
             row = j - pol.start_step if pol is not None else -1
             plan = pol.plan if pol is not None else None
@@ -265,7 +273,7 @@ class NMPC:
             xn, un = plan.x_nominal, plan.u_nominal
             du = self.actuated_rate(j) - un[row]
             x = xn[row + 1] + plan.A[row] @ (x - xn[row]) + plan.B[row, :, 0] * du
-        return k + self.delay, x
+        return acts, x
 
     def _coast(self, x: np.ndarray, u: float) -> np.ndarray:
         """Outside any fitted model: kinematics only (positions with their rates, φ with u)."""
@@ -290,8 +298,10 @@ class NMPC:
     def record_sent(self, t: float, rate: float) -> None:
         """The elevator rate the command sent at t makes the servo follow (after clipping)."""
         self.sent.append((t, rate))
-        if len(self.sent) > 64:
-            del self.sent[1:-48]
+        # keep what a step may still read (`actuated_rate`: sent up to L + Δt before it)
+        old = t - self.config.link_latency_s - 2 * self.dt
+        while len(self.sent) > 2 and self.sent[1][0] < old:
+            del self.sent[0]
 
     def request(
         self, t: float, x_hat: np.ndarray, req_id: int, event: str | None = None
@@ -300,23 +310,23 @@ class NMPC:
         step = self.model_step
         start = max(math.ceil((t + self.config.planning_latency_s) / self.dt - 1e-9), step + 1)
         d = self.delay
-        row = max(step - self.policy.start_step, 0)
-        law = self.policy.law.shifted(min(row, len(self.policy.law.u_ref)))
-        need = start - step + d
-        if len(law.u_ref) < need:  # hold the last row past the plan's end
-            pad = need - len(law.u_ref)
-            law = FeedbackLaw(
-                np.vstack([law.x_ref, np.repeat(self.policy.law.x_ref[-1:], pad, 0)]),
-                np.vstack([law.gains, np.zeros((pad, law.gains.shape[1]))]),
-                np.concatenate([law.u_ref, np.zeros(pad)]),
-            )
-        # rates already sent act over the steps whose (middle − latency) is before now
+        law = self._law_over(step, start - step + d)
+        # rates already sent act over the steps whose (middle − latency) is before now (at
+        # equality this frame's command, sent after the request, acts there)
         committed = []
         j = step
-        while (j + 0.5) * self.dt - self.config.link_latency_s <= t + 1e-9 and d > 0:
+        while (j + 0.5) * self.dt - self.config.link_latency_s < t - 1e-9 and d > 0:
             committed.append(self.actuated_rate(j))
             j += 1
-        mean = shift(self.mean, step - self.mean_start, self.horizon - step)
+        # A reply taken before its start step leaves its mean starting after `step`; the
+        # planner drops the steps before its own start, which is at or after that one.
+        lead = max(self.mean_start - step, 0)
+        mean = np.concatenate(
+            [
+                np.full(lead, self.mean[0] if len(self.mean) else 0.0),
+                shift(self.mean, max(step - self.mean_start, 0), self.horizon - step - lead),
+            ]
+        )
         self.replans.append(ReplanLog(req_id, t, start, event=event))
         return ReplanRequest(
             req_id,
@@ -331,6 +341,25 @@ class NMPC:
             np.asarray(committed, float),
             d,
         )
+
+    def _law_over(self, step: int, n: int) -> FeedbackLaw:
+        """The law in force over steps step … step + n − 1, each from the policy covering it
+        (a reply taken before its start step does not act before it); past a plan's end its
+        last reference is held without feedback."""
+        rows = []
+        for j in range(step, step + n):
+            pol = self._covering(j) or self.policies[0]
+            law, r = pol.law, j - pol.start_step
+            if 0 <= r < len(law.u_ref):
+                rows.append((law.x_ref[r], law.gains[r], law.u_ref[r]))
+            else:
+                rows.append((law.x_ref[-1], np.zeros_like(law.gains[-1]), 0.0))
+        x_ref, gains, u_ref = (np.array(c, float) for c in zip(*rows, strict=True))
+        return FeedbackLaw(x_ref, gains, u_ref)
+
+    def reference(self, t: float) -> np.ndarray:
+        """x̄ at time t: the nominal of the policy covering its step (logged beside x̂)."""
+        return self._law_over(int(t / self.dt + 1e-9), 1).x_ref[0].copy()
 
     def supersede(self, req_id: int, t: float) -> None:
         """A replan in flight when the ring arrived: its reply will be dropped."""
@@ -364,9 +393,10 @@ class NMPC:
         log.accepted = True
         return True
 
-    def inject_ring(self, ring: Ring) -> None:
-        """The detected ring enters the controller's vortex model (compensated condition)."""
-        self.model.inject(self.vortex, ring)
+    def inject_ring(self, ring: Ring, t: float) -> None:
+        """The ring, where it is at time t, enters the controller's vortex model, whose
+        state is at its step's time (≤ t): moved back there along its path."""
+        self.model.inject(self.vortex, ring.after(self.model_step * self.dt - t))
 
 
 @dataclass(frozen=True)
@@ -450,6 +480,7 @@ class PlannerProcess:
             # printed its traceback. Blocked from its first instruction, it waits till then.
             with _sigint_blocked():
                 self._proc.start()
+            child.close()  # ours closed: a child that dies is an EOF, not a 60 s wait
         except Exception as err:  # noqa: BLE001 - e.g. out of processes, an unpicklable setup
             self._proc = None
             line = (str(err).splitlines() or [""])[0][:160]

@@ -19,9 +19,14 @@ from .glider import NX, PHI
 
 class AlphaBetaGamma:
     """Fading-memory polynomial tracker with discount θ ∈ (0, 1): α = 1 − θ³,
-    β = 1.5 (1 − θ)² (1 + θ), γ = 0.5 (1 − θ)³; no steady lag under constant acceleration."""
+    β = 1.5 (1 − θ)² (1 + θ), γ = 0.5 (1 − θ)³; no steady lag under constant acceleration.
 
-    def __init__(self, discount: float) -> None:
+    The rate gains β/Δt and 2γ/Δt² take Δt no shorter than `min_interval` [s]: poses are
+    stamped on arrival, and two that arrive together after a network or GIL stall (0.3 ms
+    apart, the first 8 ms late) would otherwise put ~100 m/s into the velocity."""
+
+    def __init__(self, discount: float, min_interval: float = 0.0) -> None:
+        self.min_interval = min_interval
         th = discount
         self.alpha = 1.0 - th**3
         self.beta = 1.5 * (1.0 - th) ** 2 * (1.0 + th)
@@ -41,9 +46,10 @@ class AlphaBetaGamma:
         x = self.x + self.v * dt + 0.5 * self.a * dt * dt
         v = self.v + self.a * dt
         r = z - x
+        h = max(dt, self.min_interval)
         self.x = x + self.alpha * r
-        self.v = v + self.beta / dt * r
-        self.a += 2.0 * self.gamma / (dt * dt) * r
+        self.v = v + self.beta / h * r
+        self.a += 2.0 * self.gamma / (h * h) * r
         self.t = t
 
 
@@ -87,8 +93,9 @@ class StateEstimator:
         link_latency: float,
         phi0: float = 0.0,
         mocap_latency: float = 0.0,
+        min_interval: float = 0.0,
     ) -> None:
-        self.axes = [AlphaBetaGamma(discount) for _ in range(3)]
+        self.axes = [AlphaBetaGamma(discount, min_interval) for _ in range(3)]
         self.mocap_latency = mocap_latency
         self.servo = ServoModel(servo_rate, link_latency, phi0)
         self.t: float | None = None

@@ -314,6 +314,7 @@ class _Flight:
             cfg.link_latency_s,
             self.x0[PHI],
             cfg.mocap_latency_s,
+            min_interval=0.5 * self.frame_dt,
         )
         self.nmpc = NMPC(sim, cfg, plan, horizon, self.x0, g.elevator_rate_max)
         log.replans = self.nmpc.replans
@@ -435,7 +436,7 @@ class _Flight:
             return
         self.log.trigger_t = t_trig
         if self.condition == "compensated" and self.detected is not None:
-            self.nmpc.inject_ring(self.detected.after(-t_trig))
+            self.nmpc.inject_ring(self.detected.after(-t_trig), 0.0)
             self.log.injected_t, self.event = 0.0, "ring"
 
     def sense_ring(self, t: float) -> None:
@@ -454,7 +455,7 @@ class _Flight:
             if self.trigger.update(t, p):
                 log.trigger_t = t
                 if self.condition == "compensated" and self.detected is not None:
-                    self.nmpc.inject_ring(self.detected)
+                    self.nmpc.inject_ring(self.detected, t)
                     log.injected_t, self.event = t, "ring"
         log.relay += [(t, *report) for report in self.link.take_reports()]
         if (
@@ -463,7 +464,7 @@ class _Flight:
             and world.fired
             and not self.oracle_done
         ):
-            self.nmpc.inject_ring(world.ring_now(t))
+            self.nmpc.inject_ring(world.ring_now(t), t)
             self.oracle_done, log.injected_t, self.event = True, t, "ring"
 
     def replan(self, t: float, x_hat: np.ndarray) -> None:
@@ -537,7 +538,7 @@ class _Flight:
             self.world.relay.pump(sent_t, expect=self.link.sent if self.fast else None)
         log.t.append(t)
         log.estimate.append(x_hat)
-        log.reference.append(_reference(self.nmpc, t))
+        log.reference.append(self.nmpc.reference(t))
         log.phi_cmd.append(self.phi_cmd)
         log.u.append(u)
         if self.world is not None:
@@ -555,12 +556,6 @@ class _Flight:
             log.reference.append(log.reference[-1])
             log.phi_cmd.append(self.phi_cmd)
             log.u.append(0.0)
-
-
-def _reference(nmpc: NMPC, t: float) -> np.ndarray:
-    law = nmpc.policy.law
-    row = int(t / nmpc.dt + 1e-9) - nmpc.policy.start_step
-    return law.x_ref[min(max(row, 0), len(law.x_ref) - 1)].copy()
 
 
 def _pose(x: float, z: float, th: float) -> str:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import queue
+import select
 import subprocess
 import sys
 import threading
@@ -131,10 +132,28 @@ class RelayLink:
         self.seq = (self.seq + 1) & 0xFF
 
     def _write(self, data: bytes) -> None:
+        for attempt in range(2):
+            try:
+                self.port.write(data)
+                return
+            except serial.SerialTimeoutException as err:
+                # pyserial times the whole call, so a process descheduled past the timeout
+                # (a loaded machine) read as wedged although its bytes had gone out (one
+                # flight in 80 of a campaign). Wedged is no room for more: otherwise send
+                # the frame again (a repeated or cut frame is harmless, the relay rescans).
+                if attempt == 1 or not self._has_room():
+                    raise HardwareError(
+                        f"serial port {self.config.port}: lost ({_why(err)})"
+                    ) from None
+            except (serial.SerialException, OSError) as err:
+                raise HardwareError(f"serial port {self.config.port}: lost ({_why(err)})") from None
+
+    def _has_room(self) -> bool:
+        """Whether the port takes bytes now (False where it cannot tell: a URL handler)."""
         try:
-            self.port.write(data)
-        except (serial.SerialException, OSError) as err:
-            raise HardwareError(f"serial port {self.config.port}: lost ({_why(err)})") from None
+            return bool(select.select([], [self.port.fileno()], [], 0)[1])
+        except (AttributeError, NotImplementedError, OSError, ValueError, TypeError):
+            return False
 
     def send_pulses(self, pulses: list[int]) -> None:
         data = encode_channels(pulses, self.seq)

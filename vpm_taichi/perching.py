@@ -467,8 +467,10 @@ def with_prefix(prefix: np.ndarray | None, u: np.ndarray) -> np.ndarray:
 
 
 def delay_steps(latency_s: float, dt: float) -> int:
-    """The actuation delay d in model steps: the link latency rounded to whole steps."""
-    return int(round(latency_s / dt))
+    """The actuation delay d in model steps: how many steps from a step's start are already
+    commanded then (a command sent at t acts from the step whose middle minus the latency is
+    at or after t, `NMPC.actuated_rate`): ⌈L/Δt − ½⌉, 3 for 30 ms at 10 ms."""
+    return max(math.ceil(latency_s / dt - 0.5 - 1e-9), 0)
 
 
 def position_error(traj: np.ndarray, target: np.ndarray) -> np.ndarray:

@@ -89,6 +89,11 @@ def fit_least_squares(
     du = (u - u_nom[None])[..., None]  # (K, N, 1)
     X_ = np.concatenate([ds, du, np.ones_like(du)], -1).transpose(1, 0, 2)  # (N, K, 7)
     Y = (a - a_nom[None]).transpose(1, 0, 2)  # (N, K, 3)
+    # A sample that diverged drops out of the steps where it is not finite (one NaN would
+    # otherwise carry into every gain through the Riccati sweep and lose the replan).
+    ok = np.isfinite(X_).all(-1) & np.isfinite(Y).all(-1)  # (N, K)
+    X_ = np.where(ok[..., None], X_, 0.0)
+    Y = np.where(ok[..., None], Y, 0.0)
     scale = np.maximum(np.abs(X_).max(axis=1, keepdims=True), 1e-12)  # column scaling
     Xs = X_ / scale
     gram = Xs.transpose(0, 2, 1) @ Xs + ridge * np.eye(X_.shape[2])
@@ -97,7 +102,8 @@ def fit_least_squares(
     a_hat = theta[:, :5].transpose(0, 2, 1)
     b_hat = theta[:, 5:6].transpose(0, 2, 1)
     A, B = assemble(a_hat, b_hat, dt)
-    return LinearModel(A, B, a_hat, b_hat, np.sqrt((resid**2).mean(axis=(1, 2))))
+    rms = np.sqrt((resid**2).sum(axis=(1, 2)) / np.maximum(3 * ok.sum(axis=1), 1))
+    return LinearModel(A, B, a_hat, b_hat, rms)
 
 
 def finite_difference(

@@ -87,6 +87,7 @@ class SimRelay:
         self.act_t: list[float] = []  # when each frame's elevator pulse acts [s], ascending
         self.act_us: list[int] = []  # that pulse [µs]
         self.frames = 0
+        self.last_seq: int | None = None
         self.seq = 0
         self._closed = threading.Event()
 
@@ -125,8 +126,9 @@ class SimRelay:
                 time.sleep(0.0002)
                 continue
             for f in self.decoder.feed(data):
-                if f.kind != CHANNELS:
+                if f.kind != CHANNELS or f.seq == self.last_seq:  # resent after a timeout
                     continue
+                self.last_seq = f.seq
                 try:
                     pulses = f.channels()
                 except ProtocolError:
