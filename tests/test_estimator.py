@@ -51,7 +51,7 @@ def test_estimator_state_layout():
 
 def test_two_poses_arriving_together_after_a_stall_do_not_wreck_the_rate():
     """Poses are stamped on arrival: one held up 8 ms and the next 0.3 ms behind it (a GIL or
-    network stall) gave the tracker a 0.3 ms interval, and ~100 m/s of velocity error."""
+    network stall) gave the tracker a 0.3 ms interval, and ~550 m/s of velocity error."""
     period = 1 / 120
     errors = {}
     for floor in (0.0, 0.5 * period):

@@ -43,16 +43,17 @@ def test_ideal_switch_turns_every_imperfection_off_unless_set():
 
 @pytest.mark.parametrize(
     "sitl, limit",
-    [({"ideal": True}, 0.10), ({"ideal": True, "link_latency_s": 0.03}, 0.13)],
+    [({"ideal": True}, 0.05), ({"ideal": True, "link_latency_s": 0.03}, 0.10)],
     ids=["ideal", "link-latency"],
 )
 def test_undisturbed_perch_in_the_ideal_world(sitl, limit):
     """Issue 10's requirement: the ideal world perches, and the 30 ms link latency, part of
     the plant the planner and the TVLQR reason about, costs a few cm, not the 59 cm it cost
-    before. With this test's small budget one flight is a draw of the planner's samples (5 to
-    16 cm over planner seeds 0-8; a last-bit change in the kernel's summation order moved
-    seed 0's link-latency flight from 10.8 to 12.9 cm), so the median of five is asserted:
-    measured 8.1 cm ideal and 10.7 cm with the latency."""
+    before. With this test's small budget one flight is a draw of the planner's samples (a
+    last-bit change in the kernel's summation order once moved seed 0's link-latency flight
+    from 10.8 to 12.9 cm), so the median of five is asserted: measured 1.8 cm ideal (0.8 to
+    7.2 over planner seeds 0-4) and 6.0 cm with the latency (3.0 to 7.8); 8.1 and 10.7 cm
+    while the ideal world's truth still acted each frame up to a truth step late."""
     errors = []
     for seed in range(5):
         log = _fly(_mission(sitl=sitl, planner={**SMALL["planner"], "seed": seed}))

@@ -23,7 +23,7 @@ class AlphaBetaGamma:
 
     The rate gains β/Δt and 2γ/Δt² take Δt no shorter than `min_interval` [s]: poses are
     stamped on arrival, and two that arrive together after a network or GIL stall (0.3 ms
-    apart, the first 8 ms late) would otherwise put ~100 m/s into the velocity."""
+    apart, the first 8 ms late) would otherwise put ~550 m/s into the velocity."""
 
     def __init__(self, discount: float, min_interval: float = 0.0) -> None:
         self.min_interval = min_interval
