@@ -39,6 +39,8 @@ def _true_blocks(n):
 
 
 def _sampled_system(n=40, k=400, noise=1e-3, seed=1):
+    """K trajectories about an affine nominal whose deviations obey the known linear model
+    exactly, plus acceleration noise: (nominal, samples, the inputs' perturbations δu)."""
     rng = np.random.default_rng(seed)
     a_hat, b_hat = _true_blocks(n)
     A, B = assemble(a_hat, b_hat, DT)
@@ -54,15 +56,15 @@ def _sampled_system(n=40, k=400, noise=1e-3, seed=1):
     for i in range(n):
         dx = x[:, i] - nominal[i]
         dx_next = dx @ A[i].T + du[:, i : i + 1] @ B[i].T
-        dx_next[:, [XDOT, ZDOT, THETADOT]] += DT * rng.normal(0, noise, (k, 3))
+        dx_next[:, [XDOT, ZDOT, THETADOT]] += DT * rng.normal(0, noise, (k, 3))  # acc. noise
         x[:, i + 1] = nominal[i + 1] + dx_next
-    return nominal, x
+    return nominal, x, du
 
 
 def test_a_diverged_sample_drops_out_of_the_fit_where_it_is_not_finite():
     """One perturbed rollout that diverges (NaN from step 12) must not take the whole fit,
     and the replan with it: from there the fit is the one without that sample."""
-    nominal, x = _sampled_system()
+    nominal, x, _ = _sampled_system()
     bad = x.copy()
     bad[7, 13:] = np.nan
     with_nan = fit_least_squares(nominal, bad, DT)
@@ -75,23 +77,8 @@ def test_a_diverged_sample_drops_out_of_the_fit_where_it_is_not_finite():
 
 def test_least_squares_recovers_a_known_linear_system_and_keeps_its_zeros():
     n, k, noise = 40, 400, 1e-3
-    rng = np.random.default_rng(1)
     a_hat, b_hat = _true_blocks(n)
-    A, B = assemble(a_hat, b_hat, DT)
-    nominal = np.zeros((n + 1, NX))
-    nominal[0] = [0, 0, 0.2, -0.1, 6.5, -0.5, 0.3]
-    u_nom = np.sin(np.arange(n) * 0.3)
-    for i in range(n):  # an affine nominal; deviations obey the linear model exactly
-        nominal[i + 1] = nominal[i] + 0.01 * np.arange(NX)
-        nominal[i + 1, PHI] = nominal[i, PHI] + DT * u_nom[i]
-    x = np.repeat(nominal[None], k, 0).copy()
-    x[:, 0] += rng.normal(0, 0.05, (k, NX))
-    du = rng.normal(0, 2.0, (k, n))
-    for i in range(n):
-        dx = x[:, i] - nominal[i]
-        dx_next = dx @ A[i].T + du[:, i : i + 1] @ B[i].T
-        dx_next[:, [XDOT, ZDOT, THETADOT]] += DT * rng.normal(0, noise, (k, 3))  # acc. noise
-        x[:, i + 1] = nominal[i + 1] + dx_next
+    nominal, x, du = _sampled_system(n, k, noise)
     model = fit_least_squares(nominal, x, DT)
     # OLS standard errors σ √diag((XᵀX)⁻¹) of each step's regression [δs δu 1]:
     # every fitted coefficient lies within 5 of them of the truth.
