@@ -96,3 +96,32 @@ def test_least_squares_recovers_a_known_linear_system_and_keeps_its_zeros():
     assert np.all(model.B[:, PHI, 0] == DT)
     np.testing.assert_allclose(model.A[:, X, XDOT], DT + DT**2 * model.a_hat[:, 0, 2])
     np.testing.assert_allclose(model.A[:, THETA, Z], 0.0, atol=0)
+
+
+def test_finite_differences_at_an_elevator_stop_are_one_sided():
+    """The paper's FD baseline at the lower stop: −ε of elevator rate cannot move φ, so the
+    pair's difference spans ε, not 2ε (dividing by 2ε halved B̂); away from the stop it is
+    the plain central difference."""
+    from vpm_taichi.glider import GliderParams
+    from vpm_taichi.numpy_model import glider_step
+    from vpm_taichi.policy import finite_difference
+
+    gp = GliderParams()
+
+    def step(k, x, u):
+        return glider_step(x, u, np.zeros((len(x), 2)), np.zeros(len(x)), gp, DT)
+
+    def acc(x, u):
+        return (
+            step(0, x[None], np.array([u]))[0, [XDOT, ZDOT, THETADOT]] - x[[XDOT, ZDOT, THETADOT]]
+        ) / DT
+
+    eps = np.array([1e-3, 1e-3, 1e-2, 1e-2, 1e-2, 1.0])
+    for phi, one_sided in ((gp.elevator_min, True), (-0.3, False)):
+        x0 = np.array([0.0, 0.0, 0.2, phi, 7.0, -0.5, 0.3])
+        nominal = np.stack([x0, step(0, x0[None], np.zeros(1))[0]])
+        b = finite_difference(step, nominal, np.zeros(1), DT, eps).b_hat[0, :, 0]
+        up, down = acc(x0, eps[5]), acc(x0, -eps[5])
+        want = (up - acc(x0, 0.0)) / eps[5] if one_sided else (up - down) / (2 * eps[5])
+        np.testing.assert_allclose(b, want, rtol=1e-9, atol=1e-12)
+        assert np.abs(b).max() > 1e-3

@@ -113,6 +113,10 @@ def finite_difference(
 
     step_fn(k, x (M, 7), u (M,)) → next glider states (M, 7) from the nominal's full model
     state at step k (wake included). eps (6,) perturbation sizes for s = (θ, φ, ẋ, ż, θ̇) and u.
+    Each pair's difference is taken against the perturbation the glider realized, as the
+    least-squares fit reads its inputs back (Δφ/Δt): at an elevator stop or the rate limit
+    one side does not move, and dividing by 2ε there halved B̂ (a one-sided difference is
+    what remains; no authority at all gives 0).
     """
     n = len(u_nom)
     a_hat, b_hat = np.zeros((n, 3, 5)), np.zeros((n, 3, 1))
@@ -126,7 +130,9 @@ def finite_difference(
         u[11] -= eps[5]
         nxt = step_fn(k, x, u)
         acc = (nxt[:, VELOCITIES] - x[:, VELOCITIES]) / dt  # (12, 3)
-        diff = (acc[0::2] - acc[1::2]) / (2 * eps[:, None])  # (6, 3)
+        d = np.column_stack([x[:, ACC_INPUTS], (nxt[:, PHI] - x[:, PHI]) / dt])  # (12, 6)
+        # without a limit in the way d's pair differences are diag(2ε): central differences
+        diff = np.linalg.lstsq(d[0::2] - d[1::2], acc[0::2] - acc[1::2], rcond=None)[0]
         a_hat[k] = diff[:5].T
         b_hat[k] = diff[5:].T
     A, B = assemble(a_hat, b_hat, dt)
