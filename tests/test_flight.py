@@ -59,6 +59,11 @@ def test_fast_sitl_is_deterministic_and_replans_on_time():
     assert np.abs(est[:, :2] - truth[:, :2]).max() < 0.02  # [m]
     assert np.abs(est[:, 2] - truth[:, 2]).max() < 0.05  # [rad]
     assert np.median(np.abs(est[:, 4] - truth[:, 4])) < 0.1
+    # The simulated relay reports as the firmware does, every 100 ms: frames taken, none
+    # bad, never in failsafe during the flight (the launcher's reports are dropped).
+    reports = np.array(a.relay, float)
+    assert len(reports) == pytest.approx(a.t[-1] / 0.1, abs=1.5)
+    assert (np.diff(reports[:, 1]) > 0).all() and (reports[:, 2:] == 0).all()
 
 
 def test_vpm_fly_runs_the_conditions_and_writes_logs_figures_json(tmp_path):

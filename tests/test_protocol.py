@@ -242,8 +242,8 @@ def test_fuzz_any_crc_valid_frame_is_handled_by_the_link(frames):
     port = serial.serial_for_url("loop://", timeout=0.01)
     link = RelayLink(RelayConfig(port="loop://"), port=port)
     port.write(b"".join(encode(k, i, p) for i, (k, p) in enumerate(frames)))
-    got = link.pressures(wait_for=len(frames))
     good = [p for k, p in frames if k == PRESSURE and len(p) == 4]
+    got = link.pressures(wait_for=len(good))  # the readings; the other frames do not count
     assert got == [struct.unpack("<i", p)[0] / 1000.0 for p in good]
     assert link.malformed == sum(
         (k == PRESSURE and len(p) != 4) or (k == STATUS and len(p) != 5) for k, p in frames

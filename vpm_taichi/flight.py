@@ -419,14 +419,15 @@ class _Flight:
         """SITL: the sensor's readings before launch reach the trigger through the link, as
         on hardware while the glider waits on the launcher (`_wait_for_launch`)."""
         readings = self.world.prelaunch_pressures()
-        for _, p in readings:
-            self.world.relay.send_pressure(p)
+        for t_k, p in readings:
+            self.world.relay.send_pressure(p, t_k)
         # All of them, in real time too: the pty hands them over asynchronously, and the
         # launcher's wait has the time (it took 0 of 100 at once in half the flights).
         got = self.link.pressures(wait_for=len(readings), timeout=1.0)
         for (t, _), p in zip(readings, got, strict=False):
             self.log.pressure.append((t, p))
             self.trigger.update(t, p)
+        self.link.take_reports()  # the launcher's: failsafe on, as no command was sent
 
     def heard_before_launch(self) -> None:
         """A ring the trigger heard on the launcher (at t < 0) enters the model at launch,
@@ -446,7 +447,7 @@ class _Flight:
         sent = 0
         if world is not None and t >= self.next_pressure:
             w0 = time.perf_counter()
-            world.relay.send_pressure(world.pressure())
+            world.relay.send_pressure(world.pressure(), t)
             self.world_s += time.perf_counter() - w0
             self.next_pressure += 0.01
             sent = 1

@@ -181,19 +181,24 @@ class RelayLink:
             time.sleep(0.0002)
 
     def pressures(self, wait_for: int = 0, timeout: float = 0.05) -> list[float]:
-        """Pressure readings [Pa] received since the last poll (STATUS frames are kept for
-        `take_reports`). A PRESSURE or STATUS frame of the wrong length is dropped and counted
-        in `malformed` (a flight never stops for one)."""
-        out = []
-        for f in self.poll(wait_for, timeout):
-            try:
-                if f.kind == PRESSURE:
-                    out.append(f.pressure())
-                elif f.kind == STATUS:
-                    self._reports.append(f.status())
-            except ProtocolError:
-                self.malformed += 1
-        return out
+        """Pressure readings [Pa] received since the last poll, waiting up to `timeout` for
+        `wait_for` of them (STATUS frames are kept for `take_reports` and do not count). A
+        PRESSURE or STATUS frame of the wrong length is dropped and counted in `malformed`
+        (a flight never stops for one)."""
+        out: list[float] = []
+        deadline = time.monotonic() + timeout
+        while True:
+            for f in self.poll():
+                try:
+                    if f.kind == PRESSURE:
+                        out.append(f.pressure())
+                    elif f.kind == STATUS:
+                        self._reports.append(f.status())
+                except ProtocolError:
+                    self.malformed += 1
+            if len(out) >= wait_for or time.monotonic() > deadline:
+                return out
+            time.sleep(0.0002)
 
     def take_reports(self) -> list[tuple[int, int, bool]]:
         """The relay's STATUS reports (good frames, bad frames, failsafe on) that arrived with

@@ -25,7 +25,7 @@ from . import numpy_model
 from .glider import PHI, THETA, THETADOT, XDOT, ZDOT, GliderParams, X, Z
 from .hardware import ElevatorCalibration
 from .model import Ring, VPMParams, pair_positions, ring_pair
-from .protocol import CHANNELS, FrameDecoder, ProtocolError, encode_pressure
+from .protocol import CHANNELS, FrameDecoder, ProtocolError, encode_pressure, encode_status
 from .rollout import BatchState, Simulator
 
 
@@ -72,6 +72,7 @@ class WorldSetup:
 
 
 FAILSAFE_S = 0.1  # the relay holds neutral this long after the last valid frame
+STATUS_EVERY = 10  # a STATUS frame after every 10th pressure reading (100 Hz): every 100 ms
 
 
 class SimRelay:
@@ -87,6 +88,7 @@ class SimRelay:
         self.act_t: list[float] = []  # when each frame's elevator pulse acts [s], ascending
         self.act_us: list[int] = []  # that pulse [µs]
         self.frames = 0
+        self.readings = 0  # PRESSURE frames sent
         self.last_seq: int | None = None
         self.seq = 0
         self._closed = threading.Event()
@@ -167,9 +169,20 @@ class SimRelay:
             t = nxt
         return phi
 
-    def send_pressure(self, pascal: float) -> None:
-        os.write(self.master, encode_pressure(pascal, self.seq))
+    def send_pressure(self, pascal: float, t: float) -> None:
+        """A PRESSURE frame, read at t; every `STATUS_EVERY`th is followed by a STATUS frame,
+        as the firmware reports every 100 ms (written after the reading, in one write, so a
+        lock-step wait for the reading never returns with the report alone)."""
+        data = encode_pressure(pascal, self.seq)
         self.seq = (self.seq + 1) & 0xFF
+        self.readings += 1
+        if self.readings % STATUS_EVERY == 0:
+            received = [ta - self.latency for ta in self.act_t]
+            failsafe = not received or t - received[-1] > FAILSAFE_S or received[-1] > t
+            bad = self.decoder.corrupted
+            data += encode_status(self.frames, bad, failsafe, self.seq)
+            self.seq = (self.seq + 1) & 0xFF
+        os.write(self.master, data)
 
     def close(self) -> None:
         self._closed.set()
