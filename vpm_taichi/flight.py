@@ -346,7 +346,7 @@ class _Flight:
         self.heard_before_launch()
         k = 0
         self.t0_wall = t0_wall
-        while (frames := self.poses(k, t0, t0_wall)) is not None:
+        while (frames := self.poses(k, t0)) is not None:
             if not self.estimate(k, frames):
                 break
             t = frames[-1][0]
@@ -371,11 +371,11 @@ class _Flight:
                 last_wall = start
         self.finish()
 
-    def poses(self, k: int, t0: float, t0_wall: float) -> list[tuple] | None:
+    def poses(self, k: int, t0: float) -> list[tuple] | None:
         """The mocap frames (t, x, z, θ) that arrived since tick k − 1, oldest first (SITL:
         the one of tick k), or None once the horizon is flown."""
         if self.world is not None:
-            t = k * self.frame_dt if self.fast else time.perf_counter() - t0_wall
+            t = k * self.frame_dt if self.fast else time.perf_counter() - self.t0_wall
             if t > self.t_end + 1e-9:
                 return None
             w0 = time.perf_counter()

@@ -177,10 +177,9 @@ class SimRelay:
         self.seq = (self.seq + 1) & 0xFF
         self.readings += 1
         if self.readings % STATUS_EVERY == 0:
-            received = [ta - self.latency for ta in self.act_t]
-            failsafe = not received or t - received[-1] > FAILSAFE_S or received[-1] > t
-            bad = self.decoder.corrupted
-            data += encode_status(self.frames, bad, failsafe, self.seq)
+            last = self.act_t[-1] - self.latency if self.act_t else None  # received then
+            failsafe = last is None or last > t or t - last > FAILSAFE_S
+            data += encode_status(self.frames, self.decoder.corrupted, failsafe, self.seq)
             self.seq = (self.seq + 1) & 0xFF
         os.write(self.master, data)
 
