@@ -473,7 +473,7 @@ def fly(
     if json_path is not None:
         write_json(json_path, result.to_json())
     if result.failure:
-        typer.echo(f"error: flight aborted: {result.failure.aborted}", err=True)
+        typer.echo(f"error: {result.failure.failure_reason}", err=True)
         if result.failure.hardware_reader:
             sys.stdout.flush()
             sys.stderr.flush()

@@ -4,11 +4,13 @@ import contextlib
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 import textwrap
 import tty
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -283,17 +285,9 @@ sys.stdout.write("".join(err) + rest)
 """
 
 
-@pytest.mark.parametrize(
-    "fault, code, reason",
-    [
-        ("planner", 1, "the planner process died (exit code -9)"),
-        ("SIGINT", 130, "interrupted (Ctrl-C)"),
-        ("SIGTERM", 1, "terminated (SIGTERM)"),
-    ],
-)
-def test_faults_mid_flight_end_it_with_neutral_a_log_and_one_line(tmp_path, fault, code, reason):
-    """Real time, the planner in its own process: each fault ends the flight, the log and
-    the summary are written, the last line says why, and nothing prints a traceback."""
+def _fault_flight(tmp_path, fault: str) -> tuple[list[str], dict, Path]:
+    """`vpm fly` in real time (a 1.5 s horizon) struck by `fault` 0.25 s after launch:
+    (exit code and output lines, the condition's JSON summary, its Rerun log)."""
     mission = tmp_path / "m.yaml"
     mission.write_text(
         "planner: {samples: 32, offline_iterations: 3, horizon_steps: 150}\n"
@@ -310,13 +304,55 @@ def test_faults_mid_flight_end_it_with_neutral_a_log_and_one_line(tmp_path, faul
         cwd=str(flight.__file__).rsplit("/vpm_taichi", 1)[0],
     )
     lines = res.stdout.splitlines()
-    assert lines[0] == str(code), res.stdout + res.stderr
-    assert lines[-1] == f"error: flight aborted: {reason}", res.stdout
-    assert "Traceback" not in res.stdout and "Aborted" not in res.stdout
+    assert "Traceback" not in res.stdout and "Aborted" not in res.stdout, res.stdout
+    assert js.exists(), res.stdout + res.stderr
     summary = json.loads(js.read_text())["conditions"]["undisturbed"]
+    return lines, summary, out / "undisturbed-00.rrd"
+
+
+def _entity_times(path: Path, entity: str) -> list[float]:
+    """The `time` stamps [s] at which `entity` was logged in a Rerun file."""
+    times = []
+    for chunk in RrdReader(path).stream():
+        batch = chunk.to_record_batch()
+        if chunk.entity_path == entity and "time" in batch.schema.names:
+            times += [v / 1e9 for v in batch.column("time").cast("int64").to_pylist()]
+    return times
+
+
+@pytest.mark.parametrize(
+    "fault, code, reason",
+    [("SIGINT", 130, "interrupted (Ctrl-C)"), ("SIGTERM", 1, "terminated (SIGTERM)")],
+)
+def test_faults_mid_flight_end_it_with_neutral_a_log_and_one_line(tmp_path, fault, code, reason):
+    """Real time, the planner in its own process: each fault ends the flight, the log and
+    the summary are written, the last line says why, and nothing prints a traceback."""
+    lines, summary, rrd = _fault_flight(tmp_path, fault)
+    assert lines[0] == str(code), lines
+    assert lines[-1] == f"error: flight aborted: {reason}", lines
     assert summary["aborted"] == [reason]
-    frames = [c for c in RrdReader(out / "undisturbed-00.rrd").stream()]
-    assert any(c.entity_path == "/plots/elevator/command_deg" for c in frames)
+    assert max(_entity_times(rrd, "/plots/elevator/command_deg")) < 0.6  # ended early
+    assert _entity_times(rrd, "/events")  # the viewer says why
+
+
+def test_a_planner_that_dies_in_the_air_leaves_the_glider_on_its_last_policy(tmp_path):
+    """The planner process is killed 0.25 s into a 1.5 s flight. The control loop does not
+    need it: the glider is not sent neutral mid-manoeuvre but flies the horizon out on the
+    policy it holds; the run still ends with exit 1 and one line saying when and why, and
+    the summary and the viewer record it."""
+    lines, summary, rrd = _fault_flight(tmp_path, "planner")
+    assert lines[0] == "1", lines
+    assert re.fullmatch(
+        r"error: the planner process died \(exit code -9\) at t = 0\.\d{3} s; "
+        r"the flight finished on its last policy",
+        lines[-1],
+    ), lines
+    assert summary["aborted"] == [None]
+    t_fault = float(re.search(r"t = (\d\.\d+) s", summary["planner_fault"][0]).group(1))
+    assert 0.2 < t_fault < 1.0
+    assert max(_entity_times(rrd, "/plots/elevator/command_deg")) > 1.45  # the whole horizon
+    assert math.isfinite(summary["final_error_m"][0])
+    assert _entity_times(rrd, "/events") == [pytest.approx(t_fault, abs=1e-3)]
 
 
 def test_a_planner_process_that_cannot_start_is_one_line_and_closes_cleanly():

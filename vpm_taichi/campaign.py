@@ -305,12 +305,13 @@ def plan_task(context: None, m) -> Any:
 
 
 def error_task(context: None, item: tuple) -> tuple[float, str | None]:
-    """One tuning flight: item (mission, plan, condition, seed) → (final error [m], abort)."""
+    """One tuning flight: item (mission, plan, condition, seed) → (final error [m], why it
+    aborted or its planner failed, if either)."""
     from .flight import fly
 
     m, plan, condition, seed = item
     log = fly(m, condition=condition, seed=seed, fast=True, plan=plan, record_wake=False)
-    return log.final_error, log.aborted
+    return log.final_error, log.aborted or log.planner_fault
 
 
 # --- tuning ---------------------------------------------------------------------------------

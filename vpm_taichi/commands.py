@@ -1024,6 +1024,7 @@ class FlyReport:
                 "predictions": [f.predictions() for f in logs],
                 "loop": [f.loop_stats() for f in logs],
                 "aborted": [f.aborted for f in logs],
+                "planner_fault": [f.planner_fault for f in logs],
                 "loop_rate_hz": [f.loop_stats().get("rate_hz") for f in logs],
             }
         summary["conditions"] = conditions
@@ -1071,8 +1072,8 @@ def fly(
     """Fly the perch with the real-time NMPC, `trials` times per condition ("all": each of
     flight.CONDITIONS). Each trial's line goes to `echo`, progress notes (planning, armed)
     to `note`, `progress(done, total)` after each lock-step trial. A flight interrupted
-    before launch is a CommandError; one interrupted or aborted in the air ends the run and
-    is the report's `failure`. `workers` / `ray_address` (`fast` only): the trials fly on
+    before launch is a CommandError; one interrupted, failed (`FlightLog.fatal`, e.g. its
+    planner) or aborted on hardware in the air ends the run and is the report's `failure`. `workers` / `ray_address` (`fast` only): the trials fly on
     Ray (`campaign`), the same flights as the serial run's, logged to the same files."""
     distributed = workers is not None or ray_address is not None
     if distributed and not fast:
@@ -1209,7 +1210,7 @@ def fly(
                     if progress is not None and fast:
                         progress(conds.index(c) * trials + i + 1, len(conds) * trials)
                 results[c].append(log)
-                if log.aborted and (log.fatal or m.backend == "hardware"):
+                if log.fatal or (log.aborted and m.backend == "hardware"):
                     failure = log
                     break
                 if log.aborted:

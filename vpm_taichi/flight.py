@@ -7,10 +7,14 @@ seed, the planner inline with its reply taking effect after the modeled latency)
 the loop runs in real time against the wall clock with the planner in its own process.
 On every exit the elevator goes neutral and the port is closed.
 
-Faults end the flight, never the log: a hardware or planner failure, a pose or estimate that
-is not finite, Ctrl-C (KeyboardInterrupt) and SIGTERM (`FlightInterrupted`, raised by the
-CLI's handler) each set `FlightLog.aborted` and `fatal`; the elevator goes neutral, the
-planner process is closed, and `fly` returns what was recorded.
+Faults end the flight, never the log: a hardware failure, a pose or estimate that is not
+finite, Ctrl-C (KeyboardInterrupt) and SIGTERM (`FlightInterrupted`, raised by the CLI's
+handler) each set `FlightLog.aborted` and `fatal`; the elevator goes neutral, the planner
+process is closed, and `fly` returns what was recorded. A planner that fails in the air is
+the exception: the control loop does not need it to fly (it tracks the policy it holds, as
+the paper's control thread does), so the glider finishes the perch on its last policy instead
+of going neutral mid-manoeuvre; `FlightLog.planner_fault` says when and why, and `fatal`
+ends the run after this flight.
 """
 
 from __future__ import annotations
@@ -105,8 +109,19 @@ class FlightLog:
     plan: perching.Plan | None = None
     hardware_reader: bool = False
     fatal: bool = False  # a hardware or planner failure (a safety-box abort is an outcome)
+    planner_fault: str | None = None  # the planner failed in flight: flown on its last policy
+    planner_fault_t: float | None = None
     interrupted: str | None = None  # "SIGINT" (Ctrl-C) or "SIGTERM" ended the flight
     neutral_sent: bool = False  # the closing neutral frame was written to the relay
+
+    @property
+    def failure_reason(self) -> str | None:
+        """One line on why this flight ends the run (None if it need not)."""
+        if self.aborted is not None:
+            return f"flight aborted: {self.aborted}"
+        if self.planner_fault is not None:
+            return f"{self.planner_fault}; the flight finished on its last policy"
+        return None
 
     def relay_failsafe_reports(self) -> int:
         """STATUS reports in flight with the relay's failsafe on: the transmitter held
@@ -327,6 +342,7 @@ class _Flight:
         self.oracle_done = False
         self.event: str | None = None  # the ring entered the model: replan at once
         self.t_prev: float | None = None  # the previous frame's time (elevator integration)
+        self.planner_up = True  # False once the planner failed: no more replans
         self.t0_wall = 0.0  # perf_counter at launch (real time: the flight's clock)
         self.world_s = 0.0  # real-time SITL: this tick's wall time in the simulated world
 
@@ -469,6 +485,27 @@ class _Flight:
             self.oracle_done, log.injected_t, self.event = True, t, "ring"
 
     def replan(self, t: float, x_hat: np.ndarray) -> None:
+        """Replan (`_replan`) until the planner fails; then fly on the policy already held."""
+        if not self.planner_up:
+            return
+        try:
+            self._replan(t, x_hat)
+        except PlannerError as err:
+            self._planner_failed(t, str(err))
+        except Exception as err:  # noqa: BLE001 - lock-step: the planner runs in this process
+            if not self.fast:
+                raise
+            line = (str(err).splitlines() or [""])[0][:160]
+            self._planner_failed(t, f"the planner failed: {type(err).__name__}: {line}")
+
+    def _planner_failed(self, t: float, reason: str) -> None:
+        self.planner_up = False
+        self.pending.clear()
+        self.log.planner_fault = f"{reason} at t = {t:.3f} s"
+        self.log.planner_fault_t = t
+        self.log.fatal = True
+
+    def _replan(self, t: float, x_hat: np.ndarray) -> None:
         """Request a replan at 10 Hz, or at once when the ring entered the model (an event
         pre-empts the grid, and a replan in flight that does not know the ring is
         superseded); take the replies that are due."""

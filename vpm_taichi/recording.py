@@ -20,6 +20,7 @@ from .scenarios import Run
 
 SCENE = "world"
 PLOTS = "plots"
+EVENTS = "events"
 CCW, CW = (220, 40, 40), (40, 80, 220)
 DIST_CCW, DIST_CW = (20, 170, 60), (240, 140, 20)
 
@@ -306,6 +307,7 @@ def flight_blueprint() -> rrb.Blueprint:
                 rrb.TimeSeriesView(origin=f"{PLOTS}/elevator", name="elevator"),
                 rrb.TimeSeriesView(origin=f"{PLOTS}/replan", name="replans"),
                 rrb.TimeSeriesView(origin=f"{PLOTS}/pressure", name="pressure, trigger"),
+                rrb.TextLogView(origin=EVENTS, name="faults"),
             ),
             column_shares=[3, 2],
         ),
@@ -336,6 +338,18 @@ def log_flight(rec: rr.RecordingStream, flight, glider: GliderParams, layout: Pl
     log_pressure(rec, flight.pressure, flight.trigger_t)
     if flight.relay:
         log_relay(rec, np.array(flight.relay, float))
+    log_faults(rec, flight, float(t[-1]))
+
+
+def log_faults(rec: rr.RecordingStream, flight, t_end: float) -> None:
+    """`events`: the planner's failure in flight (when it failed) and why the flight
+    aborted (at its last frame), so the viewer says why a flight looks the way it does."""
+    if flight.planner_fault is not None:
+        rec.set_time("time", duration=flight.planner_fault_t)
+        rec.log(EVENTS, rr.TextLog(flight.planner_fault, level=rr.TextLogLevel.ERROR))
+    if flight.aborted is not None:
+        rec.set_time("time", duration=t_end)
+        rec.log(EVENTS, rr.TextLog(f"aborted: {flight.aborted}", level=rr.TextLogLevel.ERROR))
 
 
 def log_relay(rec: rr.RecordingStream, reports: np.ndarray) -> None:
