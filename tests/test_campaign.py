@@ -148,6 +148,23 @@ def test_an_unreachable_cluster_is_one_line_before_any_planning(tmp_path):
         assert "planning" not in res.stderr and not list(tmp_path.glob("o*"))
 
 
+def test_a_name_lookup_that_never_answers_is_given_up_on(monkeypatch):
+    """The resolver hangs (a dead DNS server; the network is the one thing mocked): the
+    probe gives up after its timeout instead of blocking `vpm fly --ray-address` for ever."""
+    import socket
+    import threading
+    import time
+
+    release = threading.Event()
+    monkeypatch.setattr(socket, "getaddrinfo", lambda *a, **k: release.wait(60))
+    monkeypatch.setattr(campaign, "PROBE_TIMEOUT_S", 0.3)
+    t0 = time.perf_counter()
+    with pytest.raises(campaign.CampaignError, match="no answer to the name lookup in 0.3 s"):
+        campaign._probe_cluster("head.example:10001")
+    assert time.perf_counter() - t0 < 2.0
+    release.set()
+
+
 def test_real_time_flights_are_never_distributed(tmp_path):
     res = CliRunner().invoke(app, ["fly", "-m", _mission(tmp_path), "--workers", "2"])
     assert res.exit_code == 2

@@ -201,6 +201,7 @@ PROBE_TIMEOUT_S = 5.0
 def _probe_cluster(address: str) -> None:
     """CampaignError unless the head at `address` ("host:port" or "ray://host:port") accepts
     a TCP connection: `ray.init` retries an address nobody listens on for ever."""
+    import concurrent.futures
     import socket
 
     host, sep, port = address.removeprefix("ray://").rpartition(":")
@@ -208,11 +209,27 @@ def _probe_cluster(address: str) -> None:
         if address == "auto":  # Ray finds the local cluster, or says there is none
             return
         raise CampaignError(f"--ray-address {address}: give host:port (or ray://host:port)", 2)
+    # The name lookup ignores the socket's timeout (a dead resolver blocks for its own
+    # retries): it runs in a thread, given up on after the same time.
+    lookup = concurrent.futures.ThreadPoolExecutor(1)
     try:
-        socket.create_connection((host.strip("[]"), int(port)), timeout=PROBE_TIMEOUT_S).close()
+        found = lookup.submit(
+            socket.getaddrinfo, host.strip("[]"), int(port), 0, socket.SOCK_STREAM
+        )
+        family, kind, proto, _, addr = found.result(timeout=PROBE_TIMEOUT_S)[0]
+        with socket.socket(family, kind, proto) as sock:
+            sock.settimeout(PROBE_TIMEOUT_S)
+            sock.connect(addr)
+    except concurrent.futures.TimeoutError:
+        raise CampaignError(
+            f"cannot reach the Ray cluster at {address}: no answer to the name lookup"
+            f" in {PROBE_TIMEOUT_S:g} s"
+        ) from None
     except OSError as err:
         why = err.strerror or type(err).__name__
         raise CampaignError(f"cannot reach the Ray cluster at {address}: {why}") from None
+    finally:
+        lookup.shutdown(wait=False)
 
 
 def _last_line(err: BaseException) -> str:

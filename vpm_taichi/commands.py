@@ -1073,8 +1073,9 @@ def fly(
     flight.CONDITIONS). Each trial's line goes to `echo`, progress notes (planning, armed)
     to `note`, `progress(done, total)` after each lock-step trial. A flight interrupted
     before launch is a CommandError; one interrupted, failed (`FlightLog.fatal`, e.g. its
-    planner) or aborted on hardware in the air ends the run and is the report's `failure`. `workers` / `ray_address` (`fast` only): the trials fly on
-    Ray (`campaign`), the same flights as the serial run's, logged to the same files."""
+    planner) or aborted on hardware in the air ends the run and is the report's `failure`.
+    `workers` / `ray_address` (`fast` only): the trials fly on Ray (`campaign`), the same
+    flights as the serial run's, logged to the same files."""
     distributed = workers is not None or ray_address is not None
     if distributed and not fast:
         raise CommandError("--workers and --ray-address are for --fast (lock-step) flights only")
