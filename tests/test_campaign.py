@@ -3,6 +3,7 @@ worker's trial is retried, a lost one is reported, and without the extra `--work
 how to install it. Small flights (40 steps, few samples) so that the file stays short."""
 
 import json
+import math
 import os
 import sys
 
@@ -108,8 +109,38 @@ def test_a_killed_workers_trial_is_retried(tmp_path, ray_session):
     assert [i for i, _ in got] == [0, 1, 2, 3]
 
 
+def _pid(context: None, item: int) -> tuple[int, int]:
+    return item, os.getpid()
+
+
+def test_more_workers_than_the_cluster_has_cpus_are_not_waited_for(ray_session):
+    """4 asked of a 2-CPU cluster: the two actors it cannot schedule would hold their trials
+    for ever; the pool takes 2 and flies all the trials."""
+    with campaign.RayPool(4) as pool:
+        assert pool.workers == 2
+        got = campaign.ordered(pool, _pid, None, list(range(6)))
+    assert [i for i, _ in got] == list(range(6)) and len({p for _, p in got}) == 2
+
+
 def _always_die(context: None, item: int) -> int:
     os._exit(1)
+
+
+def _fail_on_three(context: None, item: int) -> int:
+    if item == 3:
+        raise ValueError("a bad grid point")
+    return item
+
+
+def test_a_failed_trial_costs_no_other(ray_session):
+    """Trial 3 of 8 raises: the other seven still run and reach the caller (a tune or a
+    flight series keeps them), then the failure is named."""
+    got = []
+    with campaign.RayPool(2) as pool, pytest.raises(campaign.CampaignError) as err:
+        for i, r in pool.map(_fail_on_three, None, list(range(8)), describe=lambda i: f"t{i}"):
+            got.append(r)
+    assert sorted(got) == [0, 1, 2, 4, 5, 6, 7]
+    assert err.value.message == "t3 failed: ValueError: a bad grid point"
 
 
 def test_a_trial_that_keeps_killing_its_worker_is_reported(ray_session):
@@ -162,7 +193,47 @@ def test_a_name_lookup_that_never_answers_is_given_up_on(monkeypatch):
     with pytest.raises(campaign.CampaignError, match="no answer to the name lookup in 0.3 s"):
         campaign._probe_cluster("head.example:10001")
     assert time.perf_counter() - t0 < 2.0
+    waiting = [t for t in threading.enumerate() if t is not threading.current_thread()]
+    assert all(t.daemon for t in waiting)  # nothing holds the interpreter's exit
     release.set()
+
+
+def test_sigterm_on_a_campaign_is_one_line_and_exit_1(tmp_path):
+    """ray.init replaced the CLI's SIGTERM handler with a bare exit (15, no message): the
+    pool puts it back, so a campaign ends as a serial run does."""
+    import signal
+    import subprocess
+
+    pytest.importorskip("ray")
+    m, out = _mission(tmp_path), tmp_path / "o"
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "cli",
+            "fly",
+            "-m",
+            m,
+            "--fast",
+            "--workers",
+            "1",
+            "--out",
+            str(out),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=str(commands.__file__).rsplit("/vpm_taichi", 1)[0],
+    )
+    for line in p.stderr:  # the pool is open (Ray started) before planning
+        if line.startswith("planning the perch"):
+            break
+    p.send_signal(signal.SIGTERM)
+    _, rest = p.communicate(timeout=120)
+    assert p.returncode == 1, rest
+    assert rest.strip().splitlines()[-1] == (
+        "error: interrupted (SIGTERM) before launch: nothing was flown"
+    )
 
 
 def test_real_time_flights_are_never_distributed(tmp_path):
@@ -184,6 +255,22 @@ def test_successive_halving_keeps_the_best_half_and_adds_seeds():
     assert best.index == 1
     assert [len(t) for t in asked] == [8, 4, 0 + 4]  # 4×2 seeds, 2 × 2 more, 1 × 4 more
     assert [t.rung for t in trials] == [0, 2, 0, 1] and len(best.errors) == 8
+
+
+def test_a_configuration_that_mostly_records_nothing_ranks_last():
+    """Errors [nan, nan, nan, 0.01] (three flights aborted on their first frame) against
+    0.05 on every seed: the median of the flown ones alone (0.01) made it the best."""
+    errors = {0: [math.nan, math.nan, math.nan, 0.01], 1: [0.05] * 4}
+
+    def evaluate(todo):
+        return {
+            (c, s): (errors[c][s], None if math.isfinite(errors[c][s]) else "x") for c, s in todo
+        }
+
+    trials = [campaign.TuneTrial(i, {"k": i}) for i in range(2)]
+    best = campaign.successive_halving(trials, list(range(4)), evaluate, min_seeds=4)
+    assert best.index == 1
+    assert trials[0].median == math.inf and trials[0].aborted == 3
 
 
 def test_grid_parsing_and_bad_specs():

@@ -24,6 +24,23 @@ def _columns(path, entity, component):
     return rows
 
 
+WAKE_AND_WING = (
+    ("/world/wake", "Points3D:positions"),
+    ("/world/glider/wing", "LineStrips3D:strips"),
+)
+
+
+def _by_time(path, entity, component) -> dict:
+    """{time [ms, rounded]: value} of `component` on `entity`."""
+    out = {}
+    for chunk in RrdReader(path).stream():
+        b = chunk.to_record_batch()
+        if chunk.entity_path == entity and "time" in b.schema.names and component in b.schema.names:
+            ts = b.column("time").cast("int64").to_pylist()
+            out.update(zip((round(t / 1e6) for t in ts), b.column(component).to_pylist(), strict=True))
+    return out
+
+
 def test_simulate_writes_wake_and_forces(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     out, js = tmp_path / "run.rrd", tmp_path / "run.json"
@@ -48,6 +65,16 @@ def test_simulate_writes_wake_and_forces(tmp_path, monkeypatch):
     assert summary["max_abs_total_circulation"] < 1e-9
     wake = _columns(out, "/world/wake", "Points3D:positions")
     assert len(wake) == 60 and len(wake[-1]) == summary["final_wake_particles"] > 10
+    # each snapshot is the wake after its step, beside the wing at the step's end: the
+    # newest vortex, shed 0.25 of a step's travel (7 cm) behind the TE at the step's start,
+    # is then 1.25 travels behind it (shown at the step's start it read 0.25: the whole
+    # wake and the ring a step ahead of the plate)
+    wake_at, wing_at = (_by_time(out, e, c) for e, c in WAKE_AND_WING)
+    assert min(wake_at) == 10 and max(wake_at) == 600  # ms: the steps' ends
+    for k in (5, 30):
+        te0, te1 = (np.array(wing_at[10 * i][0][-1]) for i in (k, k + 1))  # the TE, step ends
+        gap = np.linalg.norm(te1 - np.array(wake_at[10 * (k + 1)][-1]))
+        assert gap == pytest.approx(1.25 * np.linalg.norm(te1 - te0), abs=0.01)
     force = _columns(out, "/plots/force/normal", "Scalars:scalars")
     assert len(force) == 60 and np.isfinite(np.concatenate(force)).all()
     assert max(abs(np.concatenate(force))) > 0.1

@@ -66,6 +66,11 @@ def test_fast_sitl_is_deterministic_and_replans_on_time():
     reports = np.array(a.relay, float)
     assert len(reports) == pytest.approx(a.t[-1] / 0.1, abs=1.5)
     assert (np.diff(reports[:, 1]) > 0).all() and (reports[:, 2:] == 0).all()
+    # What a campaign's worker ships back per flight: no copy of the pre-launch plan (its
+    # MPPI history made each log 6.4 MB, 2.5 GB in the driver for 400 trials)
+    import pickle
+
+    assert len(pickle.dumps(a)) < 1e6
 
 
 def test_vpm_fly_runs_the_conditions_and_writes_logs_figures_json(tmp_path):
@@ -118,6 +123,15 @@ def test_vpm_fly_runs_the_conditions_and_writes_logs_figures_json(tmp_path):
     ):
         assert e in entities, e
     assert any(e.startswith("/world/replans/") for e in entities)
+    # `step` is the control tick: the frames' series have it, the sensor's own clock not
+    # (the 100 pre-launch readings put its step 5 at t = -0.95 s beside tick 5 at 0.04 s)
+    columns = {
+        c.entity_path: set(c.to_record_batch().schema.names)
+        for c in RrdReader(out / "compensated-00.rrd").stream()
+        if "time" in c.to_record_batch().schema.names
+    }
+    assert "step" in columns["/plots/state/x/estimate"]
+    assert "step" not in columns["/plots/pressure/pa"]
 
 
 def _hardware_mission(tmp_path, port, mocap_host="127.0.0.1:9"):
@@ -353,6 +367,21 @@ def test_a_planner_that_dies_in_the_air_leaves_the_glider_on_its_last_policy(tmp
     assert max(_entity_times(rrd, "/plots/elevator/command_deg")) > 1.45  # the whole horizon
     assert math.isfinite(summary["final_error_m"][0])
     assert _entity_times(rrd, "/events") == [pytest.approx(t_fault, abs=1e-3)]
+
+
+def test_a_flight_that_leaves_the_safety_box_ends_where_it_left():
+    """Its final error is the glider's distance from the perch where the flight ended, not
+    after flying on to the horizon with its last command."""
+    m = _mission("perch.yaml", controller={"safety_box": [-1.0, 1.5, -2.0, 2.0]})
+    log = flight.fly(m, seed=0, fast=True, record_wake=False)
+    assert log.aborted is not None and log.aborted.startswith("left the safety box")
+    t_last, x_last = log.t[-1], log.truth[-1]
+    assert t_last < 0.3 and abs(x_last[0] - 1.5) < 0.1  # the last frame inside the box
+    target = m.planner.target_state
+    assert log.final_error == pytest.approx(
+        math.hypot(x_last[0] - target[0], x_last[1] - target[1])
+    )
+    assert log.final_error > 0.8
 
 
 def test_a_planner_process_that_cannot_start_is_one_line_and_closes_cleanly():
@@ -618,6 +647,25 @@ def test_hardware_flight_estimates_the_glider_it_tracks(tmp_path):
     assert est[-1, 0] - est[0, 0] > 2.0  # it flew, in the estimate too
     last = math.hypot(poses[-1, 1] - log.target[0], poses[-1, 2] - log.target[1])
     assert log.final_error == pytest.approx(last, abs=0.05)
+
+
+def test_a_flight_with_no_frame_still_logs_why_and_what_it_heard(tmp_path):
+    """Aborted on its first pose: no per-frame series, but the reason, the poses and the
+    pressure readings reach the `.rrd` (before, the file was empty exactly then)."""
+    from vpm_taichi import recording
+
+    m = load_mission("perch.yaml")
+    sim = scenarios.simulator_for(m)
+    log = flight.FlightLog("undisturbed", 0, "hardware", False, sim.dt, np.zeros(7))
+    log.mocap.append((0.004, 0.0, float("nan"), 0.0))
+    log.pressure += [(-0.02, 1.0), (-0.01, 1.5)]
+    log.aborted, log.fatal = "mocap pose not finite at t = 0.004 s", True
+    rec = recording.open_recording(tmp_path / "f.rrd")
+    recording.log_flight(rec, log, sim.glider_params, sim.layout)
+    recording.close_recording(rec)
+    paths = {c.entity_path for c in RrdReader(tmp_path / "f.rrd").stream()}
+    assert {"/events", "/plots/pressure/pa"} <= paths
+    assert _entity_times(tmp_path / "f.rrd", "/events") == [pytest.approx(0.004)]
 
 
 def test_a_mocap_stream_that_dies_mid_flight_is_named():

@@ -103,6 +103,23 @@ def test_csv_with_elevator_command_passes_through_the_servo(tmp_path):
     assert traj.phi[-1] == pytest.approx(0.5)
 
 
+def test_the_replays_start_up_is_left_out_for_the_same_time_at_any_step(tmp_path):
+    """The replayed wake starts from rest; its first 50 ms are dropped whatever `--dt` (a
+    count of steps dropped 5 ms at 1 ms, and the impulsive start's lift deficit came in)."""
+    from vpm_taichi.flightcheck import SKIP_S, replay
+    from vpm_taichi.glider import GliderParams
+    from vpm_taichi.model import VPMParams
+
+    rows = "\n".join(f"{i / 120},{7 * i / 120},0,0.1,0" for i in range(60))
+    traj = read_csv(_csv(tmp_path, "t,x,z,theta,phi\n" + rows), elevator_rate_max=13.0)
+    first = {}
+    for dt in (0.01, 0.001):
+        c = replay(traj, GliderParams(), VPMParams(), dt)
+        first[dt] = c.t[0] - traj.t[7]  # the model starts half a window (7 frames) in
+    assert first[0.01] == pytest.approx(SKIP_S, abs=1e-9)
+    assert first[0.001] == pytest.approx(SKIP_S, abs=1e-9)
+
+
 def test_sitl_flight_replay_vpm_is_unbiased_and_flat_plate_is_not(tmp_path):
     mission = tmp_path / "m.yaml"
     mission.write_text(

@@ -13,8 +13,9 @@ cores; the tests check it.
 on its first trial and flies many. Results come back as they finish (`map` yields
 `(index, result)`), so the caller streams logs and a progress bar and orders them at the
 end. A worker that dies (killed, out of memory, a node lost) is restarted by Ray and its
-trial retried, `retries` times; after that, or when a trial raises, `map` raises
-`CampaignError` naming the trial: a trial is never dropped silently.
+trial retried, `retries` times; after that, or when a trial raises, the other trials still
+run and then `map` raises `CampaignError` naming the lost trial: a trial is never dropped
+silently, and one lost trial costs no other.
 
 `tune` is successive halving over seeds (Jamieson & Talwalkar 2016; ASHA's synchronous
 form): every configuration flies the first `min_seeds` seeds, the best 1/η by median final
@@ -29,6 +30,8 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import signal
+import threading
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -42,7 +45,7 @@ INSTALL_HINT = (
     'pip install -e ".[cluster]"'
 )
 
-#: Local Ray's shared-memory object store: trials return flight logs of ~0.3 MB.
+#: Local Ray's shared-memory object store: trials return flight logs of ~0.1 MB.
 OBJECT_STORE_BYTES = 256 * 2**20
 
 
@@ -130,6 +133,9 @@ class RayPool:
         self.ray, self.retries = ray, retries
         self._started = not ray.is_initialized()
         if self._started:
+            # ray.init replaces the SIGTERM handler with a bare sys.exit (exit 15, no message,
+            # the CLI's cleanup skipped): the caller's is put back.
+            on_term = signal.getsignal(signal.SIGTERM)
             try:
                 if address is None:
                     ray.init(
@@ -144,8 +150,12 @@ class RayPool:
             except (ConnectionError, RuntimeError, ValueError) as err:
                 where = f"the Ray cluster at {address}" if address else "a local Ray"
                 raise CampaignError(f"cannot start {where}: {str(err)[:120]}") from None
-        cpus = int(ray.cluster_resources().get("CPU", 1))
-        self.workers = workers or max(1, cpus)
+            finally:
+                if on_term is not None and threading.current_thread() is threading.main_thread():
+                    signal.signal(signal.SIGTERM, on_term)
+        cpus = max(1, int(ray.cluster_resources().get("CPU", 1)))
+        # An actor beyond the cluster's CPUs is never scheduled: its trial would wait for ever.
+        self.workers = min(workers or cpus, cpus)
         actor = ray.remote(num_cpus=1, max_restarts=retries, max_task_retries=retries)(_Worker)
         self.actors = [actor.remote(1, precision) for _ in range(self.workers)]
 
@@ -153,32 +163,44 @@ class RayPool:
         self, task: Task, context: Any, items: Sequence, describe: Callable[[Any], str] = str
     ) -> Iterator[tuple[int, Any]]:
         """Run task(context, item) for every item, one in flight per actor; yield
-        (index, result) as each finishes."""
+        (index, result) as each finishes. A lost trial does not stop the others: every
+        trial that can run does (and reaches the caller), then CampaignError names the
+        first lost one and how many were."""
         ray = self.ray
         shared = ray.put(context)
         queue = deque(enumerate(items))
         idle = list(self.actors)
         running: dict = {}
+        lost: list[str] = []
         while queue or running:
             while queue and idle:
                 actor = idle.pop()
                 i, item = queue.popleft()
                 running[actor.run.remote(task, shared, item)] = (i, item, actor)
+            if not running:  # every worker is dead: what is left cannot run
+                lost += [f"{describe(item)}: no worker left" for _, item in queue]
+                break
             done, _ = ray.wait(list(running), num_returns=1)
             for ref in done:
                 i, item, actor = running.pop(ref)
                 try:
                     result = ray.get(ref)
-                except ray.exceptions.RayActorError as err:
-                    raise CampaignError(
+                except ray.exceptions.RayActorError as err:  # restarts used up: it stays dead
+                    lost.append(
                         f"{describe(item)}: its worker died {self.retries + 1} times "
-                        f"({type(err).__name__}); nothing after it was kept"
-                    ) from None
+                        f"({type(err).__name__})"
+                    )
+                    continue
                 except ray.exceptions.RayTaskError as err:
                     cause = err.as_instanceof_cause()
-                    raise CampaignError(f"{describe(item)} failed: {_last_line(cause)}") from None
+                    lost.append(f"{describe(item)} failed: {_last_line(cause)}")
+                    idle.append(actor)
+                    continue
                 idle.append(actor)
                 yield i, result
+        if lost:
+            more = f" ({len(lost)} of {len(items)} trials lost)" if len(lost) > 1 else ""
+            raise CampaignError(lost[0] + more)
 
     def close(self) -> None:
         for a in getattr(self, "actors", []):
@@ -201,7 +223,6 @@ PROBE_TIMEOUT_S = 5.0
 def _probe_cluster(address: str) -> None:
     """CampaignError unless the head at `address` ("host:port" or "ray://host:port") accepts
     a TCP connection: `ray.init` retries an address nobody listens on for ever."""
-    import concurrent.futures
     import socket
 
     host, sep, port = address.removeprefix("ray://").rpartition(":")
@@ -210,26 +231,34 @@ def _probe_cluster(address: str) -> None:
             return
         raise CampaignError(f"--ray-address {address}: give host:port (or ray://host:port)", 2)
     # The name lookup ignores the socket's timeout (a dead resolver blocks for its own
-    # retries): it runs in a thread, given up on after the same time.
-    lookup = concurrent.futures.ThreadPoolExecutor(1)
+    # retries): it runs in a daemon thread (an executor's would hold the exit), given up on
+    # after the same time.
+    found: list = []
+
+    def lookup() -> None:
+        try:
+            found.append(socket.getaddrinfo(host.strip("[]"), int(port), 0, socket.SOCK_STREAM))
+        except OSError as err:
+            found.append(err)
+
+    worker = threading.Thread(target=lookup, daemon=True)
+    worker.start()
+    worker.join(PROBE_TIMEOUT_S)
     try:
-        found = lookup.submit(
-            socket.getaddrinfo, host.strip("[]"), int(port), 0, socket.SOCK_STREAM
-        )
-        family, kind, proto, _, addr = found.result(timeout=PROBE_TIMEOUT_S)[0]
+        if not found:
+            raise CampaignError(
+                f"cannot reach the Ray cluster at {address}: no answer to the name lookup"
+                f" in {PROBE_TIMEOUT_S:g} s"
+            )
+        if isinstance(found[0], OSError):
+            raise found[0]
+        family, kind, proto, _, addr = found[0][0]
         with socket.socket(family, kind, proto) as sock:
             sock.settimeout(PROBE_TIMEOUT_S)
             sock.connect(addr)
-    except concurrent.futures.TimeoutError:
-        raise CampaignError(
-            f"cannot reach the Ray cluster at {address}: no answer to the name lookup"
-            f" in {PROBE_TIMEOUT_S:g} s"
-        ) from None
     except OSError as err:
         why = err.strerror or type(err).__name__
         raise CampaignError(f"cannot reach the Ray cluster at {address}: {why}") from None
-    finally:
-        lookup.shutdown(wait=False)
 
 
 def _last_line(err: BaseException) -> str:
@@ -395,6 +424,12 @@ def plan_key(m) -> str:
     return json.dumps(keep, sort_keys=True)
 
 
+def _median_worst(errors: list[float]) -> float:
+    """Median with NaN read as +inf (inf when there is nothing)."""
+    e = [v if math.isfinite(v) else math.inf for v in errors]
+    return float(np.median(e)) if e else math.inf
+
+
 @dataclass
 class TuneTrial:
     """One configuration: its overrides, the seeds it flew and their final errors [m]."""
@@ -408,18 +443,14 @@ class TuneTrial:
 
     @property
     def median(self) -> float:
-        e = self.flown_errors
-        return float(np.median(e)) if e else math.inf
+        """Median final error over the seeds flown, a flight with none (aborted on its first
+        frame) counted as infinitely far: a configuration that mostly aborts ranks last."""
+        return _median_worst(list(self.errors.values()))
 
     @property
     def flown_errors(self) -> list[float]:
         """The tuning seeds' final errors (a flight aborted on its first frame has none)."""
         return [v for v in self.errors.values() if math.isfinite(v)]
-
-    @property
-    def flown_holdout(self) -> list[float]:
-        """The held-apart seeds' final errors, the same way."""
-        return [v for v in self.holdout or [] if math.isfinite(v)]
 
     def row(self) -> dict:
         return {
@@ -430,7 +461,7 @@ class TuneTrial:
             "median_m": self.median,
             "mean_m": float(np.mean(e)) if (e := self.flown_errors) else None,
             "aborted": self.aborted,
-            "holdout_median_m": float(np.median(h)) if (h := self.flown_holdout) else None,
+            "holdout_median_m": _median_worst(self.holdout) if self.holdout else None,
         }
 
 

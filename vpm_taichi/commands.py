@@ -639,7 +639,11 @@ def plan(
             for (spec, lo, hi, _), sw in zip(grids, sweeps, strict=True):
                 recording.log_sweep(rec, sw)
                 fig = _sweep_figure_path(figure, stamp, spec.name, len(grids))
-                figures.sweep_figure(sw, fig)
+                try:
+                    figures.sweep_figure(sw, fig)
+                except OSError as err:  # e.g. a folder it may not write in: the plan is kept
+                    recording.close_recording(rec)
+                    raise _cannot_write("--figure", fig, err) from None
                 lines.append(
                     f"sweep of initial {spec.symbol} over [{lo:g}, {hi:g}] {spec.unit} "
                     f"({sweep_points} points), closed loop:"
@@ -1243,6 +1247,7 @@ def _fly_distributed(
 ) -> dict[tuple[str, int], Any]:
     """Every (condition, trial) flown on the Ray `pool`; each recorded (log file, trial line)
     as it comes back. {(condition, i): flight.FlightLog}; a lost trial is a CommandError."""
+    from . import flight
     from .campaign import CampaignError, fly_trial
 
     items = [(c, seed + i) for c in conds for i in range(trials)]
@@ -1266,9 +1271,11 @@ def _fly_distributed(
         raise CommandError(
             f"{err.message} ({len(flown)} of {len(items)} flown)", err.code
         ) from None
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, flight.FlightInterrupted) as err:
+        name = getattr(err, "signal_name", "Ctrl-C")
         raise CommandError(
-            f"interrupted (Ctrl-C): {len(flown)} of {len(items)} trials flown and logged", 130
+            f"interrupted ({name}): {len(flown)} of {len(items)} trials flown and logged",
+            130 if isinstance(err, KeyboardInterrupt) else 1,
         ) from None
     return flown
 
@@ -1294,10 +1301,10 @@ class TuneReport:
     def at_least_as_good(self) -> bool | None:
         """The best's held-apart median is no worse than the given mission's (None: no
         held-apart seeds flown)."""
-        b, s = self.best.flown_holdout, self.trials[0].flown_holdout
-        if not b or not s:
+        b, s = self.best.row()["holdout_median_m"], self.trials[0].row()["holdout_median_m"]
+        if b is None or s is None:
             return None
-        return bool(np.median(b) <= np.median(s))
+        return bool(b <= s)
 
     def summary(self) -> str:
         lines = [
@@ -1315,7 +1322,7 @@ class TuneReport:
             )
         verdict = self.at_least_as_good
         if verdict is not None:
-            b, s = np.median(self.best.flown_holdout), np.median(self.trials[0].flown_holdout)
+            b, s = self.best.row()["holdout_median_m"], self.trials[0].row()["holdout_median_m"]
             lines.append(
                 f"held-apart seeds {self.holdout_seeds[0]}..{self.holdout_seeds[-1]}: best "
                 f"{100 * b:.1f} cm against the mission's {100 * s:.1f} cm: "
@@ -1416,15 +1423,24 @@ def tune(
             )
 
             def fly_all(todo: list[tuple[int, int]]) -> dict:
+                """{(config, seed): (final error, why not flown or aborted)}; a flight lost
+                on a worker counts as aborted (NaN), so its configuration ranks last, and
+                the search goes on unless every flight was lost."""
                 items = [(missions[c], plans[keys[c]], cond, s) for c, s in todo]
-                res = campaign.ordered(
-                    pool,
-                    campaign.error_task,
-                    None,
-                    items,
-                    describe=lambda it: f"config {missions.index(it[0])} seed {it[3]}",
-                )
-                return dict(zip(todo, res, strict=True))
+                done = {}
+                try:
+                    for i, r in pool.map(
+                        campaign.error_task,
+                        None,
+                        items,
+                        describe=lambda it: f"config {missions.index(it[0])} seed {it[3]}",
+                    ):
+                        done[todo[i]] = r
+                except campaign.CampaignError as err:
+                    if not done:
+                        raise
+                    echo(f"warning: {err.message}; counted as aborted")
+                return {key: done.get(key, (math.nan, "lost on its worker")) for key in todo}
 
             trials = [campaign.TuneTrial(i, o) for i, o in enumerate(overrides)]
             tuning = list(range(seed, seed + seeds))

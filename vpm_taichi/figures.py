@@ -71,13 +71,13 @@ def experiment_figures(results: dict, target, out_dir: Path, stem: str) -> list[
     paths.append(_save(fig, out_dir / f"{stem}-final-error.png"))
     fig, ax = plt.subplots(figsize=(7, 3.5))
     for c in conds:
-        for i, f in enumerate(results[c]):
+        label = c  # on the first flight drawn (the first may have ended before its first frame)
+        for f in results[c]:
             tr = np.asarray(f.truth or f.estimate)
             if tr.ndim != 2 or not len(tr):
-                continue  # a flight that ended before its first frame
-            ax.plot(
-                tr[:, X], tr[:, Z], color=CONDITION_COLORS[c], lw=0.8, label=c if i == 0 else None
-            )
+                continue
+            ax.plot(tr[:, X], tr[:, Z], color=CONDITION_COLORS[c], lw=0.8, label=label)
+            label = None
     ax.plot(target[X], target[Z], "k*", ms=10, label="perch")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("z [m]")

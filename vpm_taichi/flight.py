@@ -106,7 +106,6 @@ class FlightLog:
     replans: list = field(default_factory=list)
     loop_periods: list[float] = field(default_factory=list)
     aborted: str | None = None
-    plan: perching.Plan | None = None
     hardware_reader: bool = False
     fatal: bool = False  # a hardware or planner failure (a safety-box abort is an outcome)
     planner_fault: str | None = None  # the planner failed in flight: flown on its last policy
@@ -222,7 +221,7 @@ def fly(
     plan = plan or offline_plan(m, perching.PerchPlanner(sim, m.perch_settings()))
     planner = perching.PerchPlanner(sim, m.replan_settings())
     target = np.asarray(m.planner.target_state, float)
-    log = FlightLog(condition, seed, m.backend, fast, sim.dt, target, plan=plan)
+    log = FlightLog(condition, seed, m.backend, fast, sim.dt, target)
     rng = np.random.default_rng(seed)
     if condition == ORACLE and m.backend != "sim":
         raise ValueError("condition oracle needs backend: sim (it reads the simulated ring)")
@@ -584,9 +583,12 @@ class _Flight:
         return True
 
     def finish(self) -> None:
-        """SITL: the truth at the end of the horizon closes the record."""
+        """SITL: the truth at the end of the horizon closes the record of a flight that flew
+        it (an aborted one ends where it was last recorded, as on hardware: flown on to the
+        horizon with its last command, a glider that left the box at 1.5 m read 29 cm from
+        the perch)."""
         log = self.log
-        if self.world is not None and log.truth:
+        if self.world is not None and log.truth and log.aborted is None:
             self.world.advance(self.t_end)
             log.t.append(self.t_end)
             log.truth.append(self.world.truth_at(self.t_end).copy())

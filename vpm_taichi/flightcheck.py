@@ -39,7 +39,9 @@ from .model import VPMParams
 from .rollout import Simulator
 
 REQUIRED = ("t", "x", "z", "theta")
-SKIP_STEPS = 5
+#: The replayed wake starts from rest: its impulsive start (Wagner's lift deficit) is left
+#: out for this long whatever the replay's Δt (5 steps were 50 ms at 10 ms, 5 at 1 ms).
+SKIP_S = 0.05
 #: The paper's Table (undisturbed hardware perches): body-z acceleration error [m/s²].
 PAPER = {"VPM": {"mean": 0.5, "std": 4.7}, "flat plate": {"mean": 3.9, "std": 5.4}}
 
@@ -293,7 +295,8 @@ def replay(
     # Skip the window's edges, where the fit extrapolates.
     h = window // 2
     t_model = np.arange(t[h], t[-h - 1], dt)
-    if len(t_model) < 5:
+    k = math.ceil(SKIP_S / dt - 1e-9)  # steps of the replayed wake's start, dropped below
+    if len(t_model) < k + 5:
         raise FlightDataError(f"{traj.source}: too short to replay")
     kin = np.zeros((len(t_model), 7))
     for col, (key, der) in {
@@ -317,7 +320,6 @@ def replay(
         res = sim.rollout(sim.initial_state(kin[0]), kinematics=kin)
         a = (res.force[0] + fe) / glider.mass - np.array([0.0, glider.gravity])
         out[name] = (a * normal).sum(-1)
-    k = SKIP_STEPS  # the replayed wake starts from rest: drop its impulsive start
     for name, a in (("measured", measured), ("VPM", out["vpm"]), ("flat plate", out["flat_plate"])):
         bad = ~np.isfinite(a[k:]) | (np.abs(a[k:]) > MAX_ACCELERATION)
         if bad.any():

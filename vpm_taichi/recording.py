@@ -100,11 +100,14 @@ def surfaces(traj: np.ndarray, glider: GliderParams, layout: PlateLayout) -> dic
     }
 
 
-def _time_columns(times: np.ndarray) -> list[rr.TimeColumn]:
-    return [
-        rr.TimeColumn("time", duration=times),
-        rr.TimeColumn("step", sequence=np.arange(len(times))),
-    ]
+def _time_columns(times: np.ndarray, steps: bool = True) -> list[rr.TimeColumn]:
+    """The `time` index, and `step` for series with one row per step (a model step, a
+    control tick); readings on their own clock (mocap, pressure, relay, replies) take only
+    `time`, or their step would name another moment than the frames' step."""
+    cols = [rr.TimeColumn("time", duration=times)]
+    if steps:
+        cols.append(rr.TimeColumn("step", sequence=np.arange(len(times))))
+    return cols
 
 
 def _series(
@@ -153,11 +156,17 @@ def log_glider(
 
 
 def log_wake(rec: rr.RecordingStream, run: Run) -> None:
-    """Wake particles coloured by sign and disturbance vortices, at every step."""
+    """Wake particles coloured by sign and disturbance vortices, at every step. A snapshot
+    is taken after its step: it is logged at the step's end, beside the glider there (at the
+    start it showed the wake half a chord ahead of the plate that shed it)."""
     wake = run.result.wake
     if wake is None:
         return
-    idx = _time_columns(run.times)
+    n = len(run.times)
+    idx = [
+        rr.TimeColumn("time", duration=run.times + run.dt),
+        rr.TimeColumn("step", sequence=np.arange(1, n + 1)),
+    ]
     w0, counts = wake.wake0, wake.count[0]
     live = np.arange(wake.x.shape[2] - w0)[None, :] < counts[:, None]
     pos = np.stack([wake.x[0, :, w0:][live], wake.z[0, :, w0:][live]], -1)
@@ -320,25 +329,25 @@ def log_flight(rec: rr.RecordingStream, flight, glider: GliderParams, layout: Pl
     controller's vortex model, every replan's trajectory and projection, state against
     reference, elevator, replan latency, the pressure signal and the trigger."""
     t = np.asarray(flight.t)
-    if len(t) == 0:
-        return
-    est = np.asarray(flight.estimate)
-    flown = np.asarray(flight.truth) if flight.truth else est
-    idx = _time_columns(t)
-    log_flown_glider(rec, idx, flown, glider, layout)
-    log_paths(rec, flown, est, flight.target)
+    if len(t):  # a flight that aborted on its first frame has no per-frame record
+        est = np.asarray(flight.estimate)
+        flown = np.asarray(flight.truth) if flight.truth else est
+        idx = _time_columns(t)
+        log_flown_glider(rec, idx, flown, glider, layout)
+        log_paths(rec, flown, est, flight.target)
+        log_state(rec, idx, est, np.asarray(flight.reference), flown if flight.truth else None)
+        log_elevator(rec, idx, flight.phi_cmd, flight.u)
     if flight.wake:
         log_model_wake(rec, flight.wake)
     log_replans(rec, flight.replans)
-    log_state(rec, idx, est, np.asarray(flight.reference), flown if flight.truth else None)
     if flight.mocap:
         log_mocap(rec, np.array(flight.mocap))
-    log_elevator(rec, idx, flight.phi_cmd, flight.u)
     log_replan_latency(rec, flight.replans)
     log_pressure(rec, flight.pressure, flight.trigger_t)
     if flight.relay:
         log_relay(rec, np.array(flight.relay, float))
-    log_faults(rec, flight, float(t[-1]))
+    last = [*t[-1:], *(m[0] for m in flight.mocap[-1:])]  # the last frame, or the last pose
+    log_faults(rec, flight, float(max(last, default=0.0)))
 
 
 def log_faults(rec: rr.RecordingStream, flight, t_end: float) -> None:
@@ -355,7 +364,7 @@ def log_faults(rec: rr.RecordingStream, flight, t_end: float) -> None:
 def log_relay(rec: rr.RecordingStream, reports: np.ndarray) -> None:
     """The relay's STATUS reports (t, good, bad, failsafe): `plots/relay/bad_frames` (frames
     whose CRC failed, cumulative) and `plots/relay/failsafe` (1: the relay held neutral)."""
-    idx = _time_columns(reports[:, 0])
+    idx = _time_columns(reports[:, 0], steps=False)
     for name, col, label in (("bad_frames", 2, "bad frames"), ("failsafe", 3, "failsafe on")):
         _series(rec, f"{PLOTS}/relay/{name}", idx, reports[:, col], rr.SeriesLines(names=label))
 
@@ -412,7 +421,7 @@ def log_model_wake(rec: rr.RecordingStream, wake: list) -> None:
         radii.append(np.where(is_dist, 0.015, 0.004))
     rec.send_columns(
         f"{SCENE}/model_wake",
-        indexes=_time_columns(wt),
+        indexes=_time_columns(wt, steps=False),
         columns=rr.Points3D.columns(
             positions=_xyz(np.concatenate(pos)),
             colors=np.concatenate(cols),
@@ -463,7 +472,7 @@ def log_mocap(rec: rr.RecordingStream, mocap: np.ndarray) -> None:
     mt, mx, mz, mth = mocap.T
     for name, v in (("x", mx), ("z", mz), ("theta", mth)):
         style = rr.SeriesPoints(names=f"mocap {name}")
-        _series(rec, f"{PLOTS}/mocap/{name}", _time_columns(mt), v, style)
+        _series(rec, f"{PLOTS}/mocap/{name}", _time_columns(mt, steps=False), v, style)
 
 
 def log_elevator(rec: rr.RecordingStream, idx: list[rr.TimeColumn], phi_cmd, rate_cmd) -> None:
@@ -479,7 +488,7 @@ def log_replan_latency(rec: rr.RecordingStream, replans: list) -> None:
         _series(
             rec,
             f"{PLOTS}/replan/compute_ms",
-            _time_columns(np.array([r.t_request for r in done])),
+            _time_columns(np.array([r.t_request for r in done]), steps=False),
             np.array([1e3 * r.compute_s for r in done]),
             rr.SeriesPoints(names="replan compute [ms]"),
         )
@@ -490,7 +499,7 @@ def log_pressure(rec: rr.RecordingStream, pressure: list, trigger_t: float | Non
     if pressure:
         pt, pp = np.array(pressure).T
         style = rr.SeriesLines(names="pressure [Pa]")
-        _series(rec, f"{PLOTS}/pressure/pa", _time_columns(pt), pp, style)
+        _series(rec, f"{PLOTS}/pressure/pa", _time_columns(pt, steps=False), pp, style)
     if trigger_t is not None:
         rec.set_time("time", duration=trigger_t)
         rec.log(f"{PLOTS}/pressure/trigger", rr.TextLog("pressure trigger: ring injected"))
