@@ -38,14 +38,11 @@ def _true_blocks(n):
     return a_hat, b_hat
 
 
-def _sampled_system(n=40, k=400, noise=1e-3, seed=1, position_blocks=None):
+def _sampled_system(n=40, k=400, noise=1e-3, seed=1):
     """K trajectories about an affine nominal whose deviations obey the known linear model
-    exactly, plus acceleration noise: (nominal, samples, the inputs' perturbations δu).
-    `position_blocks` (n, 3, 2): the accelerations' dependence on x and z (a ring's)."""
+    exactly, plus acceleration noise: (nominal, samples, the inputs' perturbations δu)."""
     rng = np.random.default_rng(seed)
     a_hat, b_hat = _true_blocks(n)
-    if position_blocks is not None:
-        a_hat = np.concatenate([position_blocks, a_hat], axis=2)  # over ALL_INPUTS
     A, B = assemble(a_hat, b_hat, DT)
     nominal = np.zeros((n + 1, NX))
     nominal[0] = [0, 0, 0.2, -0.1, 6.5, -0.5, 0.3]
@@ -99,31 +96,6 @@ def test_least_squares_recovers_a_known_linear_system_and_keeps_its_zeros():
     assert np.all(model.B[:, PHI, 0] == DT)
     np.testing.assert_allclose(model.A[:, X, XDOT], DT + DT**2 * model.a_hat[:, 0, 2])
     np.testing.assert_allclose(model.A[:, THETA, Z], 0.0, atol=0)
-
-
-def test_with_a_ring_the_fit_takes_the_positions_too():
-    """Near a ring the push depends on where the glider is: accelerations with known x and
-    z coefficients (a velocity gradient of ~40 1/s², a ring's core at 1 m from 7 m/s) are
-    recovered with `positions=True` within 5 standard errors, and the discrete model moves
-    them into A's x and z columns. The translation-invariant fit cannot represent them: its
-    residual is far above the noise."""
-    n, k, noise = 40, 400, 1e-3
-    t = np.linspace(0, 1, n)[:, None, None]
-    pos = np.array([[30.0, -12.0], [-45.0, 20.0], [150.0, 80.0]])[None] * (1 - 0.5 * t)
-    nominal, x, du = _sampled_system(n, k, noise, position_blocks=pos)
-    model = fit_least_squares(nominal, x, DT, positions=True)
-    truth = np.concatenate([pos, _true_blocks(n)[0]], axis=2)
-    ds = x[:, :-1] - nominal[None, :-1]
-    reg = np.concatenate([ds[..., [X, Z, THETA, PHI, XDOT, ZDOT, THETADOT]], du[..., None],
-                          np.ones((k, n, 1))], -1).transpose(1, 0, 2)  # fmt: skip
-    se = noise * np.sqrt(np.diagonal(np.linalg.inv(reg.transpose(0, 2, 1) @ reg), 0, 1, 2))
-    assert model.a_hat.shape == (n, 3, 7)
-    assert np.all(np.abs(model.a_hat - truth) < 5 * se[:, None, :7])
-    np.testing.assert_allclose(model.A[:, XDOT, X], DT * model.a_hat[:, 0, 0])
-    np.testing.assert_allclose(model.A[:, THETA, Z], DT**2 * model.a_hat[:, 2, 1])
-    assert model.residual.max() == pytest.approx(noise, rel=0.2)
-    blind = fit_least_squares(nominal, x, DT)
-    assert blind.residual.min() > 20 * noise
 
 
 def test_finite_differences_at_an_elevator_stop_are_one_sided():

@@ -252,9 +252,7 @@ class PerchPlanner:
         t0 = time.perf_counter()
         samples = self.perturbed_rollouts(base, nominal, u_nom, ring)
         t_rollouts = time.perf_counter() - t0
-        disturbed = ring is not None or bool(np.any(base.disturbance_active))
-        model = fit_least_squares(nominal, samples, self.sim.dt, positions=disturbed)
-        return model, t_rollouts
+        return fit_least_squares(nominal, samples, self.sim.dt), t_rollouts
 
     def fd_model(self, base, nominal, u_nom, ring=None) -> LinearModel:
         """The finite-difference baseline: one-step central differences at each nominal step,

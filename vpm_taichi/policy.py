@@ -11,12 +11,9 @@ states above, the discrete model is
 
     A_k = I + Δt E_φ + [Δt² Â; 0; Δt Â] on the s columns,   B_k = Δt e_φ + [Δt² B̂; 0; Δt B̂],
 
-rows ordered (x, z, θ | φ | ẋ, ż, θ̇). A disturbance ring in the model breaks the
-translation invariance (where the glider is relative to the ring sets its push), so with one
-the fit takes x and z as inputs too: Â is then 3×7 over all seven states (`ALL_INPUTS`).
-`fit_least_squares` estimates Â, B̂ per step from K rollouts (paper Eq. synthesis),
-`finite_difference` is the paper's baseline, and `tvlqr` solves the backward Riccati
-recursion.
+rows ordered (x, z, θ | φ | ẋ, ż, θ̇). `fit_least_squares` estimates Â, B̂ per step from
+K rollouts (paper Eq. synthesis), `finite_difference` is the paper's baseline, and
+`tvlqr` solves the backward Riccati recursion.
 """
 
 from __future__ import annotations
@@ -29,8 +26,6 @@ from .glider import NX, PHI, THETA, THETADOT, XDOT, ZDOT, X, Z
 
 #: The states the accelerations depend on, s = (θ, φ, ẋ, ż, θ̇).
 ACC_INPUTS = [THETA, PHI, XDOT, ZDOT, THETADOT]
-#: With a disturbance in the model the positions matter too: s = (x, z, θ, φ, ẋ, ż, θ̇).
-ALL_INPUTS = [X, Z, *ACC_INPUTS]
 POSITIONS, VELOCITIES = [X, Z, THETA], [XDOT, ZDOT, THETADOT]
 
 
@@ -38,8 +33,7 @@ POSITIONS, VELOCITIES = [X, Z, THETA], [XDOT, ZDOT, THETADOT]
 class LinearModel:
     """x_{k+1} - x̄_{k+1} ≈ A_k (x_k - x̄_k) + B_k (u_k - ū_k), k = 0 … N-1.
 
-    A (N, 7, 7), B (N, 7, 1); a_hat (N, 3, 5) (over ACC_INPUTS; (N, 3, 7) over ALL_INPUTS
-    when fitted with the positions), b_hat (N, 3, 1) the fitted acceleration blocks;
+    A (N, 7, 7), B (N, 7, 1); a_hat (N, 3, 5), b_hat (N, 3, 1) the fitted acceleration blocks;
     residual (N,) RMS acceleration residual of the fit [SI] (zero for finite differences).
     """
 
@@ -50,13 +44,8 @@ class LinearModel:
     residual: np.ndarray
 
 
-def _inputs(a_hat: np.ndarray) -> list[int]:
-    return ALL_INPUTS if a_hat.shape[2] == len(ALL_INPUTS) else ACC_INPUTS
-
-
 def assemble(a_hat: np.ndarray, b_hat: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Discrete A_k, B_k from the acceleration blocks with the integrator's exact kinematics
-    (a_hat over ACC_INPUTS, or over ALL_INPUTS when it has seven columns)."""
+    """Discrete A_k, B_k from the acceleration blocks with the integrator's exact kinematics."""
     n = a_hat.shape[0]
     A = np.tile(np.eye(NX), (n, 1, 1))
     B = np.zeros((n, NX, 1))
@@ -65,7 +54,7 @@ def assemble(a_hat: np.ndarray, b_hat: np.ndarray, dt: float) -> tuple[np.ndarra
     for i_v, i_q in zip(VELOCITIES, POSITIONS, strict=True):
         A[:, i_q, i_v] += dt  # q' = q + Δt v + Δt² a
     for row, (i_v, i_q) in enumerate(zip(VELOCITIES, POSITIONS, strict=True)):
-        for col, j in enumerate(_inputs(a_hat)):
+        for col, j in enumerate(ACC_INPUTS):
             A[:, i_v, j] += dt * a_hat[:, row, col]
             A[:, i_q, j] += dt * dt * a_hat[:, row, col]
         B[:, i_v, 0] += dt * b_hat[:, row, 0]
@@ -85,11 +74,7 @@ def applied_rates(traj: np.ndarray, dt: float) -> np.ndarray:
 
 
 def fit_least_squares(
-    nominal: np.ndarray,
-    samples: np.ndarray,
-    dt: float,
-    ridge: float = 1e-9,
-    positions: bool = False,
+    nominal: np.ndarray, samples: np.ndarray, dt: float, ridge: float = 1e-9
 ) -> LinearModel:
     """Fit Â, B̂ per step (paper Eq. synthesis) from K sampled trajectories around a nominal.
 
@@ -97,12 +82,10 @@ def fit_least_squares(
     trajectories (Δφ/Δt), so elevator limits are what the glider did. Each step solves
     min ‖[δs δu 1] Θ − δa‖² over the K samples; the intercept absorbs the unobserved wake's
     mean effect and is not part of the model. `ridge` keeps rank-deficient steps finite.
-    `positions`: s includes x and z (ALL_INPUTS), for a model with a disturbance in it.
     """
-    inputs = ALL_INPUTS if positions else ACC_INPUTS
     a_nom, a = accelerations(nominal, dt), accelerations(samples, dt)
     u_nom, u = applied_rates(nominal, dt), applied_rates(samples, dt)
-    ds = samples[:, :-1, inputs] - nominal[None, :-1, inputs]  # (K, N, |s|)
+    ds = samples[:, :-1, ACC_INPUTS] - nominal[None, :-1, ACC_INPUTS]  # (K, N, 5)
     du = (u - u_nom[None])[..., None]  # (K, N, 1)
     X_ = np.concatenate([ds, du, np.ones_like(du)], -1).transpose(1, 0, 2)  # (N, K, 7)
     Y = (a - a_nom[None]).transpose(1, 0, 2)  # (N, K, 3)
@@ -116,9 +99,8 @@ def fit_least_squares(
     gram = Xs.transpose(0, 2, 1) @ Xs + ridge * np.eye(X_.shape[2])
     theta = np.linalg.solve(gram, Xs.transpose(0, 2, 1) @ Y) / scale.transpose(0, 2, 1)
     resid = X_ @ theta - Y
-    ns = len(inputs)
-    a_hat = theta[:, :ns].transpose(0, 2, 1)
-    b_hat = theta[:, ns : ns + 1].transpose(0, 2, 1)
+    a_hat = theta[:, :5].transpose(0, 2, 1)
+    b_hat = theta[:, 5:6].transpose(0, 2, 1)
     A, B = assemble(a_hat, b_hat, dt)
     rms = np.sqrt((resid**2).sum(axis=(1, 2)) / np.maximum(3 * ok.sum(axis=1), 1))
     return LinearModel(A, B, a_hat, b_hat, rms)
