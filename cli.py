@@ -107,9 +107,16 @@ def write_json(path: Path, payload: object) -> None:
         fail(f"--json {path}: cannot write ({err.strerror or err})", 1)
 
 
-def check_json(path: Path | None) -> None:
-    """A --json path that cannot be written is refused before any work is done."""
+def check_json(
+    path: Path | None,
+    outputs: dict[str, Path | None] | None = None,
+    inputs: dict[str, Path | str | None] | None = None,
+    folders: dict[str, Path | None] | None = None,
+) -> None:
+    """A --json path that cannot be written is refused before any work is done, and so are
+    outputs that would overwrite each other or an input (`commands.check_paths`)."""
     _call(commands.check_output, "--json", path)
+    _call(commands.check_paths, {"--json": path, **(outputs or {})}, inputs, folders)
 
 
 def _stderr(line: str) -> None:
@@ -225,7 +232,7 @@ def simulate(
     ] = None,
 ) -> None:
     """Fly the glider open loop (or move the plate), log wake and loads to Rerun."""
-    check_json(json_path)
+    check_json(json_path, {"--out": out}, {"mission": mission, "--plan file": plan_file})
     with _progressbar("simulating") as progress:
         result = _call(
             commands.simulate,
@@ -270,7 +277,7 @@ def bench(
     json_path: Annotated[Path | None, typer.Option("--json", help="Write the results.")] = None,
 ) -> None:
     """Time batched f32 rollouts against the paper's table and the NumPy reference."""
-    check_json(json_path)
+    check_json(json_path, inputs={"mission": mission})
     result = _call(
         commands.bench,
         mission,
@@ -335,7 +342,7 @@ def plan(
     ray_address: RayAddressOption = None,
 ) -> None:
     """Plan the perch (MPPI over VPM rollouts) and its least-squares TVLQR policy."""
-    check_json(json_path)
+    check_json(json_path, {"--out": out, "--log": log, "--figure": figure}, {"mission": mission})
     sweeping = sweep or bool(sweep_state) or bool(sweep_range)
     if ring_bound:
         ignored = [
@@ -416,7 +423,9 @@ def fly(
     ray_address: RayAddressOption = None,
 ) -> None:
     """Fly the perch with the real-time NMPC: the simulated glider, or the real one."""
-    check_json(json_path)
+    check_json(
+        json_path, inputs={"mission": mission, "--plan file": plan_file}, folders={"--out": out}
+    )
     if (workers is not None or ray_address is not None) and not fast:
         fail(
             "--workers and --ray-address are for --fast (lock-step) flights: "
@@ -510,7 +519,7 @@ def tune(
     ray_address: RayAddressOption = None,
 ) -> None:
     """Tune planner/policy settings for the lowest median lock-step SITL final error."""
-    check_json(json_path)
+    check_json(json_path, inputs={"mission": mission}, folders={"--out": out})
     if condition in (ConditionChoice.all,):
         fail("--condition all: vpm tune flies one condition")
     result = _call(
@@ -569,7 +578,7 @@ def validate_theory(
     json_path: Annotated[Path | None, typer.Option("--json", help="Write the table.")] = None,
 ) -> None:
     """Wagner, steady thin airfoil, Theodorsen plunge/pitch, vortex pair, Kelvin, convergence."""
-    check_json(json_path)
+    check_json(json_path, folders={"--out": out})
     result = _call(commands.validate_theory, out)
     typer.echo(result.summary())
     if json_path is not None:
@@ -591,7 +600,8 @@ def validate_flight(
     json_path: Annotated[Path | None, typer.Option("--json", help="Write the table.")] = None,
 ) -> None:
     """Body-z acceleration: measured against the VPM and the flat plate (paper §V-C)."""
-    check_json(json_path)
+    inputs = {"mission": mission, **{f"flight log {p}": p for p in logs}}
+    check_json(json_path, inputs=inputs, folders={"--out": out})
     result = _call(commands.validate_flight, logs, mission, dt=dt, window=window, out=out)
     typer.echo(result.summary())
     if json_path is not None:

@@ -137,7 +137,7 @@ def test_a_failed_trial_costs_no_other(ray_session):
     flight series keeps them), then the failure is named."""
     got = []
     with campaign.RayPool(2) as pool, pytest.raises(campaign.CampaignError) as err:
-        for i, r in pool.map(_fail_on_three, None, list(range(8)), describe=lambda i: f"t{i}"):
+        for _, r in pool.map(_fail_on_three, None, list(range(8)), describe=lambda i: f"t{i}"):
             got.append(r)
     assert sorted(got) == [0, 1, 2, 4, 5, 6, 7]
     assert err.value.message == "t3 failed: ValueError: a bad grid point"

@@ -36,8 +36,8 @@ def _by_time(path, entity, component) -> dict:
     for chunk in RrdReader(path).stream():
         b = chunk.to_record_batch()
         if chunk.entity_path == entity and "time" in b.schema.names and component in b.schema.names:
-            ts = b.column("time").cast("int64").to_pylist()
-            out.update(zip((round(t / 1e6) for t in ts), b.column(component).to_pylist(), strict=True))
+            ms = [round(t / 1e6) for t in b.column("time").cast("int64").to_pylist()]
+            out.update(zip(ms, b.column(component).to_pylist(), strict=True))
     return out
 
 
@@ -205,7 +205,7 @@ def test_a_plan_file_unfit_to_fly_is_refused_before_launch(tmp_path, defect, mes
         (["simulate", "--motion", "impulsive", "--alpha-deg", "1e308"], "must be in [-90, 90]"),
         (["plan", "--figure", "f.png"], "--figure is the sweep's: give --sweep"),
         (["plan", "--sweep-points", "3"], "--sweep-points is the sweep's: give --sweep"),
-        (["plan", "--out", "same.npz", "--log", "same.npz"], "must name different files"),
+        (["plan", "--out", "same.npz", "--log", "same.npz"], "--out and --log name the same path"),
         (["plan", "--ring-bound", "--out", "rb.npz"], "--out does not apply"),
         (["plan", "--ring-bound", "--sweep"], "--sweep does not apply"),
         (["fly", "--characterize", "--threads", "2"], "--threads does not apply to it"),
@@ -368,3 +368,48 @@ def test_a_prescribed_motions_final_state_is_after_its_last_step(tmp_path):
     )
     assert res.exit_code == 0, res.stderr
     assert json.loads(js.read_text())["final_state"][0] == pytest.approx(0.70)
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        (["simulate", "--out", "{d}/same.rrd", "--json", "{d}/same.rrd"], "--json and --out name"),
+        (["plan", "--out", "{d}/p.npz", "--json", "{d}/p.npz"], "--json and --out name"),
+        (["plan", "--log", "{d}/p.rrd", "--json", "{d}/p.rrd"], "--json and --log name"),
+        (["simulate", "-m", "{d}/mine.yaml", "--json", "{d}/mine.yaml"], "is the mission"),
+        (["plan", "-m", "{d}/mine.yaml", "--log", "{d}/mine.yaml"], "is the mission"),
+        (["validate", "flight", "{d}/f.csv", "--json", "{d}/f.csv"], "is the flight log"),
+        (
+            ["fly", "--fast", "--out", "{d}/o", "--json", "{d}/o/undisturbed-00.rrd"],
+            "inside --out",
+        ),
+    ],
+)
+def test_outputs_that_would_overwrite_each_other_or_an_input_are_refused(tmp_path, args, expected):
+    """Each of these exited 0 having replaced a log, a plan, the mission or the user's CSV
+    with a JSON summary (or a log): now one line before any work, nothing touched."""
+    (tmp_path / "mine.yaml").write_text("planner: {samples: 16}\n")
+    (tmp_path / "f.csv").write_text("t,x,z,theta,phi\n0,0,0,0,0\n")
+    before = {p: p.read_bytes() for p in tmp_path.iterdir() if p.is_file()}
+    res = runner.invoke(app, [a.format(d=tmp_path) for a in args])
+    assert expected in _one_line_error(res), res.stderr
+    assert {p: p.read_bytes() for p in tmp_path.iterdir() if p.is_file()} == before
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["simulate", "--steps", "2", "--out", "/proc/vpm-x.rrd"],
+        ["simulate", "--steps", "2", "--out", "/dev/full"],
+        ["fly", "--fast", "--out", "/proc/vpm-flyout"],
+        ["tune", "--seeds", "2", "--holdout", "0", "--out", "/proc/vpm-tune"],
+        ["validate", "theory", "--out", "/proc/vpm-vt"],
+        ["plan", "--iterations", "1", "--json", "/proc/vpm-p.json"],
+    ],
+)
+def test_an_output_that_takes_no_file_is_refused_before_the_work(args):
+    """/proc takes no file even for root (permissions say nothing there): refused at once,
+    not after the flights or the search (a tune lost every result at its end)."""
+    msg = _one_line_error(runner.invoke(app, args), code=2 if "/dev/full" in args else 1)
+    assert "/proc/" in msg or "/dev/full" in msg
+    assert "cannot write" in msg or "not a regular file" in msg

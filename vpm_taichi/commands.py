@@ -15,6 +15,7 @@ import json
 import math
 import os
 import sys
+import tempfile
 import time
 import zipfile
 from collections.abc import Callable, Sequence
@@ -135,7 +136,9 @@ def rerun_command(path: Path) -> str:
 
 def check_output(option: str, path: Path | None, folder: bool = False) -> None:
     """An output path that cannot be written is a one-line error before any work: a folder
-    where a file goes (or a file where a folder goes), or a path under a file."""
+    where a file goes (or a file where a folder goes), a path under a file, something that is
+    not a regular file (a device, a pipe), or a folder that takes no file (tried: a
+    temporary file is created and removed there; permissions alone say nothing to root)."""
     if path is None:
         return
     if folder and path.exists() and not path.is_dir():
@@ -144,11 +147,57 @@ def check_output(option: str, path: Path | None, folder: bool = False) -> None:
         raise CommandError(
             f"{option} {path}: is a folder; give a file name (e.g. {path / 'run.rrd'})"
         )
-    for up in path.parents:  # the nearest existing ancestor must be a folder
+    if not folder and path.exists() and not path.is_file():
+        raise CommandError(f"{option} {path}: is not a regular file")
+    # the nearest existing folder (the output folder itself, or a file's) must take a file
+    for up in (path, *path.parents) if folder else path.parents:
         if up.exists():
             if not up.is_dir():
                 raise CommandError(f"{option} {path}: {up} is a file, not a folder")
+            try:
+                tempfile.TemporaryFile(dir=up).close()
+            except OSError as err:
+                raise _cannot_write(option, path, err) from None
             break
+
+
+def check_paths(
+    outputs: dict[str, Path | None],
+    inputs: dict[str, Path | str | None] | None = None,
+    folders: dict[str, Path | None] | None = None,
+) -> None:
+    """Outputs that would overwrite each other or an input are one line before any work:
+    `--json` naming the `.rrd` replaced the log with the summary, `--json mine.yaml` the
+    mission. A file output inside an output folder may not take a name of the kind the run
+    writes there (.rrd, figures, tables, missions)."""
+    seen: dict[Path, str] = {}
+    for option, path in {**(folders or {}), **outputs}.items():
+        if path is None:
+            continue
+        key = Path(path).resolve()
+        if key in seen:
+            raise CommandError(f"{seen[key]} and {option} name the same path {path}")
+        seen[key] = option
+    for option, path in (inputs or {}).items():
+        if path is None or not Path(path).is_file():
+            continue  # a shipped mission's name
+        key = Path(path).resolve()
+        if key in seen:
+            raise CommandError(f"{seen[key]} {path}: is the {option} this command reads")
+    for option, path in outputs.items():
+        for f_option, folder in (folders or {}).items():
+            if path is None or folder is None:
+                continue
+            inside = Path(folder).resolve() in Path(path).resolve().parents
+            if inside and Path(path).suffix in RUN_FILE_SUFFIXES:
+                raise CommandError(
+                    f"{option} {path}: inside {f_option} {folder}, where the run writes its "
+                    f"{Path(path).suffix} files; name it .json or put it elsewhere"
+                )
+
+
+#: What runs write into their output folders.
+RUN_FILE_SUFFIXES = (".rrd", ".png", ".pdf", ".svg", ".csv", ".yaml", ".npz")
 
 
 #: What matplotlib writes here, by suffix.

@@ -41,11 +41,16 @@ SERIES = {
 def open_recording(
     path: Path, application_id: str = "vpm", blueprint: rrb.Blueprint | None = None
 ) -> rr.RecordingStream:
-    """A recording that streams to `path` (.rrd) with a default blueprint."""
+    """A recording that streams to `path` (.rrd) with a default blueprint. OSError when the
+    file cannot be created (rerun raises RuntimeError for it)."""
     rec = rr.RecordingStream(application_id)
     rec.set_log_time_enabled(False)  # reproducible files
     path.parent.mkdir(parents=True, exist_ok=True)
-    rec.save(path, default_blueprint=blueprint or simulate_blueprint())
+    try:
+        rec.save(path, default_blueprint=blueprint or simulate_blueprint())
+    except RuntimeError as err:
+        why = str(err).split(" (os error")[0].removeprefix("Failed to create file: ")
+        raise OSError(0, why, str(path)) from None
     rec.log(SCENE, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     return rec
 
