@@ -119,6 +119,21 @@ def check_json(
     _call(commands.check_paths, {"--json": path, **(outputs or {})}, inputs, folders)
 
 
+@contextmanager
+def _sigterm_interrupts() -> Iterator[None]:
+    """SIGTERM ends a flight (or a search) as Ctrl-C does (neutral, log, summary), exit 1."""
+    from vpm_taichi.flight import FlightInterrupted
+
+    def _terminate(signum, frame):
+        raise FlightInterrupted("SIGTERM")
+
+    previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def _stderr(line: str) -> None:
     typer.echo(line, err=True)
 
@@ -451,14 +466,7 @@ def fly(
         if json_path is not None:
             write_json(json_path, ch.to_json())
         return
-    from vpm_taichi.flight import FlightInterrupted
-
-    # SIGTERM ends a flight as Ctrl-C does (neutral, log, summary), with exit 1.
-    def _terminate(signum, frame):
-        raise FlightInterrupted("SIGTERM")
-
-    previous = signal.signal(signal.SIGTERM, _terminate)
-    try:
+    with _sigterm_interrupts():
         with _campaign_progress("flying") as progress:
             result = _call(
                 commands.fly,
@@ -476,8 +484,6 @@ def fly(
                 note=_stderr,
                 progress=progress if fast else None,
             )
-    finally:
-        signal.signal(signal.SIGTERM, previous)
     typer.echo(result.summary())
     if json_path is not None:
         write_json(json_path, result.to_json())
@@ -522,22 +528,23 @@ def tune(
     check_json(json_path, inputs={"mission": mission}, folders={"--out": out})
     if condition in (ConditionChoice.all,):
         fail("--condition all: vpm tune flies one condition")
-    result = _call(
-        commands.tune,
-        mission,
-        grid=grid or ["planner.noise_std=[2, 3, 4]", "planner.temperature=[0.02, 0.05]"],
-        samples=samples,
-        seeds=seeds,
-        seed=seed,
-        min_seeds=min_seeds,
-        eta=eta,
-        holdout=holdout,
-        condition=condition.value,
-        out=out,
-        workers=workers,
-        ray_address=ray_address,
-        echo=_stderr,
-    )
+    with _sigterm_interrupts():
+        result = _call(
+            commands.tune,
+            mission,
+            grid=grid or ["planner.noise_std=[2, 3, 4]", "planner.temperature=[0.02, 0.05]"],
+            samples=samples,
+            seeds=seeds,
+            seed=seed,
+            min_seeds=min_seeds,
+            eta=eta,
+            holdout=holdout,
+            condition=condition.value,
+            out=out,
+            workers=workers,
+            ray_address=ray_address,
+            echo=_stderr,
+        )
     typer.echo(result.summary())
     if json_path is not None:
         write_json(json_path, result.to_json())

@@ -333,3 +333,34 @@ def test_vpm_tune_writes_the_best_mission_and_the_table(tmp_path):
     assert best.planner.horizon_steps == 40
     rows = (out / "trials.csv").read_text().splitlines()
     assert len(rows) == 3 and rows[0].startswith("config,rung")
+
+
+@pytest.mark.parametrize(
+    ("sig", "code", "name"), [("SIGINT", 130, "Ctrl-C"), ("SIGTERM", 1, "SIGTERM")]
+)
+def test_an_interrupted_search_ends_with_one_line_and_writes_nothing(tmp_path, sig, code, name):
+    """Ctrl-C while the flights run: the flight caught it and the search went on, counting
+    it as an aborted flight, and picked its best from that (exit 0); SIGTERM killed it with
+    no message. Now both end the search."""
+    import signal
+    import subprocess
+    import time
+
+    m, out = _mission(tmp_path), tmp_path / "t"
+    p = subprocess.Popen(
+        [sys.executable, "-m", "cli", "tune", "-m", m, "--grid", "planner.noise_std=[2, 4]",
+         "--seeds", "8", "--min-seeds", "8", "--holdout", "0", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        cwd=str(commands.__file__).rsplit("/vpm_taichi", 1)[0], start_new_session=True,
+    )  # fmt: skip
+    for line in p.stderr:
+        if line.startswith("planning"):
+            break
+    time.sleep(4.0)  # the plans are made, the flights under way
+    os.killpg(p.pid, getattr(signal, sig))
+    _, rest = p.communicate(timeout=120)
+    assert p.returncode == code, rest
+    assert rest.strip().splitlines()[-1] == (
+        f"error: interrupted ({name}) during the search: nothing written"
+    )
+    assert "Traceback" not in rest and not (out / "best.yaml").exists()

@@ -353,10 +353,14 @@ def plan_task(context: None, m) -> Any:
 def error_task(context: None, item: tuple) -> tuple[float, str | None]:
     """One tuning flight: item (mission, plan, condition, seed) → (final error [m], why it
     aborted or its planner failed, if either)."""
-    from .flight import fly
+    from .flight import FlightInterrupted, fly
 
     m, plan, condition, seed = item
     log = fly(m, condition=condition, seed=seed, fast=True, plan=plan, record_wake=False)
+    if log.interrupted == "SIGINT":  # the search's, not a flight's outcome
+        raise KeyboardInterrupt
+    if log.interrupted is not None:
+        raise FlightInterrupted(log.interrupted)
     return log.final_error, log.aborted or log.planner_fault
 
 

@@ -1419,7 +1419,7 @@ def tune(
     of trials (CSV) to `out`. On Ray with `workers` / `ray_address`, else in this process."""
     import yaml
 
-    from . import campaign
+    from . import campaign, flight
     from .missions import MissionError, parse_mission
 
     try:
@@ -1509,6 +1509,12 @@ def tune(
                     trials[c].holdout = [done[c, s][0] for s in held]
     except campaign.CampaignError as err:
         raise CommandError(err.message, err.code) from None
+    except (KeyboardInterrupt, flight.FlightInterrupted) as err:  # a flight's log said so
+        name = getattr(err, "signal_name", "Ctrl-C")
+        raise CommandError(
+            f"interrupted ({name}) during the search: nothing written",
+            130 if isinstance(err, KeyboardInterrupt) else 1,
+        ) from None
     best_data = campaign.with_overrides(base, best.overrides)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
