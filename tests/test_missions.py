@@ -72,6 +72,16 @@ def test_malformed_yaml_names_the_line(tmp_path):
         load_mission(p)
 
 
+def test_a_pipe_is_not_read_as_a_mission(tmp_path):
+    """Opening a FIFO for reading blocks until a writer comes: it hung `vpm simulate`."""
+    import os
+
+    fifo = tmp_path / "m.yaml"
+    os.mkfifo(fifo)
+    with pytest.raises(MissionError, match="not a regular file"):
+        load_mission(fifo)
+
+
 def test_missing_file(tmp_path):
     with pytest.raises(MissionError, match="cannot read"):
         load_mission(tmp_path / "nope.yaml")
@@ -88,6 +98,17 @@ def test_missing_file(tmp_path):
             "forward_axis +x and up_axis -x are the same axis",
         ),
         ({"hardware": {"relay": {"max_us": 2200}}}, "hardware.relay.max_us"),  # past PPM's
+        # each of these was flown or planned silently:
+        ({"glider": {"elevator_min": 0.0, "elevator_max": 0.0}}, "leave the elevator no travel"),
+        ({"simulation": {"initial_state": [0, 0, 0, 5, 7, 0, 0]}}, "φ = 5 rad is outside"),
+        ({"simulation": {"elevator_rate_schedule": [[0, -1e8]]}}, "beyond the servo's"),
+        ({"simulation": {"elevator_rate_schedule": [[100, -4]]}}, "after the flight ends"),
+        ({"planner": {"noise_smoothing_steps": 1000}}, "longer than the horizon"),
+        ({"controller": {"min_replan_steps": 10000}}, "no replan would ever run"),
+        (  # Γ = 44 798 m²/s at a = 0.872 m, −96.5 at 1 m (ln(8R/a) − 1/4 → 0 and below)
+            {"disturbance": {"core_radius": 0.872}},
+            "disturbance.core_radius 0.872 m is more than a quarter of the separation",
+        ),
     ],
 )
 def test_inconsistent_sections_are_refused_naming_the_values(data, expected):

@@ -199,3 +199,17 @@ def test_vpm_plan_writes_plan_log_and_sweep(tmp_path):
     assert "closed loop" in res.stdout and json.loads(sim_js.read_text())["steps"] == 77
     res = CliRunner().invoke(app, ["simulate", "--plan", str(out), "--dt", "0.005"])
     assert res.exit_code == 2 and "dt" in res.stderr
+
+
+def test_a_plan_that_is_not_finite_is_refused_not_saved(tmp_path):
+    """g = 1e9 m/s² (in range, not flyable): the rollouts diverge. It was saved with exit 0
+    and a NaN final state, for `vpm fly` and `vpm simulate --plan` to refuse later."""
+    mission = tmp_path / "m.yaml"
+    mission.write_text(TINY + "glider: {gravity: 1.0e9}\n")
+    out = tmp_path / "p.npz"
+    res = CliRunner().invoke(
+        app, ["plan", "-m", str(mission), "--iterations", "1", "--out", str(out)]
+    )
+    assert res.exit_code == 2, res.output
+    assert "the plan is not finite" in res.stderr.strip().splitlines()[-1]
+    assert not out.exists()

@@ -608,6 +608,7 @@ def plan(
 
     runtime.init(arch, "f32", threads)
     from . import perching, recording, scenarios
+    from .controller import plan_is_finite
 
     # The cluster is joined before planning: a wrong --ray-address costs no planning time.
     pool = _open_pool(workers, ray_address) if distributed else None
@@ -621,6 +622,11 @@ def plan(
         mean0 = scenarios.elevator_rates(m.simulation.elevator_rate_schedule, n, sim.dt)
         its = iterations or m.planner.offline_iterations
         result = planner.plan(base, mean0, ring, iterations=its)
+        if not plan_is_finite(result):  # `vpm simulate --plan` and `vpm fly` refuse it
+            raise CommandError(
+                f"mission {mission}: the plan is not finite (its rollouts diverge): check the "
+                "glider and simulation sections; nothing was saved"
+            )
         last = result.mppi.iterations[-1]
         sample_traj = planner.rollouts(base, last.samples, ring).traj
         stamp = run_stamp()

@@ -27,7 +27,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
 
 from .controller import ControllerConfig, PlannerSetup
-from .glider import XDOT, ZDOT, GliderParams
+from .glider import PHI, XDOT, ZDOT, GliderParams
 from .hardware import ElevatorCalibration, MocapConfig, RelayConfig
 from .model import Ring, VPMParams
 from .mppi import MPPIConfig
@@ -685,6 +685,8 @@ def load_mission(path: str | Path) -> Mission:
         why = getattr(err, "strerror", None) or type(err).__name__
         raise MissionError(f"mission {_short(str(path), 60)}: cannot read ({why})") from None
     source = f"mission {_short(str(p), 120).strip(chr(39))}"
+    if p.exists() and not p.is_file() and not p.is_dir():  # a pipe would block the read
+        raise MissionError(f"{source}: not a regular file")
     try:
         with open(p, "rb") as f:
             raw = f.read(MAX_BYTES + 1)
@@ -711,6 +713,51 @@ def load_mission(path: str | Path) -> Mission:
 #: A SITL flight's truth steps (horizon / sitl.truth_dt) beyond this are refused: the
 #: default is 154; 20000 take minutes of simulated world per flight.
 MAX_TRUTH_STEPS = 20_000
+
+
+def _inconsistent(m: Mission) -> list[str]:
+    """Values each in range that contradict another section (each was flown silently)."""
+    g, sim, out = m.glider, m.simulation, []
+    if g.elevator_max - g.elevator_min < 1e-3:
+        out.append("glider.elevator_min and elevator_max leave the elevator no travel")
+    phi0 = sim.initial_state[PHI]
+    if not g.elevator_min <= phi0 <= g.elevator_max:
+        out.append(
+            f"simulation.initial_state φ = {phi0:g} rad is outside the elevator's range "
+            f"[{g.elevator_min:g}, {g.elevator_max:g}]"
+        )
+    end = max(sim.steps, m.planner.horizon_steps) * sim.dt
+    for t, rate in sim.elevator_rate_schedule:
+        if abs(rate) > g.elevator_rate_max:
+            out.append(
+                f"simulation.elevator_rate_schedule rate {rate:g} rad/s is beyond the servo's "
+                f"glider.elevator_rate_max {g.elevator_rate_max:g}"
+            )
+        if t >= end:
+            out.append(
+                f"simulation.elevator_rate_schedule time {t:g} s is after the flight ends "
+                f"({end:g} s): it would never act"
+            )
+    n = m.planner.horizon_steps
+    if m.planner.noise_smoothing_steps > n:
+        out.append(
+            f"planner.noise_smoothing_steps {m.planner.noise_smoothing_steps} is longer than "
+            f"the horizon ({n} steps)"
+        )
+    if m.controller.min_replan_steps >= n:
+        out.append(
+            f"controller.min_replan_steps {m.controller.min_replan_steps} is not shorter than "
+            f"the horizon ({n} steps): no replan would ever run"
+        )
+    d = m.disturbance
+    if d is not None and d.core_radius > d.separation / 4:
+        out.append(
+            f"disturbance.core_radius {d.core_radius:g} m is more than a quarter of the "
+            f"separation {d.separation:g} m (a thin core, a <= R/2: beyond it Kelvin's ring "
+            f"speed gives a Γ that grows without bound and flips sign, and the pair's cores "
+            f"overlap)"
+        )
+    return out
 
 
 def physical_problems(m: Mission) -> list[str]:
@@ -766,6 +813,7 @@ def physical_problems(m: Mission) -> list[str]:
                     f"{key} {step:g} s times the pitch frequency {omega:.3g} rad/s "
                     f"(ρ S_e U² l / I) is {step * omega:.2g} > 1: the pitch integration diverges"
                 )
+    out += _inconsistent(m)
     truth_steps = m.planner.horizon_steps * dt / m.sitl.truth_dt
     if truth_steps > MAX_TRUTH_STEPS:
         out.append(
