@@ -16,11 +16,43 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+import typer.core
 
 from vpm_taichi import commands
 from vpm_taichi.commands import CommandError
 
+#: The click Typer runs on (typer 0.29 carries its own copy; its exceptions are that copy's).
+_click = getattr(typer.core, "_click", None) or __import__("click")
+
+
+class _OneLineErrors(typer.core.TyperGroup):
+    """Click's usage errors in one line, as every other error of vpm: `error: Invalid value
+    for '--trials': … (vpm fly --help)`, exit 2 (click prints usage, a hint, a blank line and
+    the error). A bare `vpm` still prints the help."""
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        try:
+            rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except _click.exceptions.NoArgsIsHelpError as err:
+            err.show()
+            sys.exit(err.exit_code)
+        except _click.exceptions.UsageError as err:
+            where = f" ({err.ctx.command_path} --help)" if err.ctx is not None else ""
+            _click.echo(f"error: {err.format_message()}{where}", err=True)
+            sys.exit(err.exit_code)
+        except _click.exceptions.ClickException as err:
+            err.show()
+            sys.exit(err.exit_code)
+        except _click.exceptions.Abort:
+            _click.echo("error: aborted", err=True)
+            sys.exit(1)
+        sys.exit(rv if isinstance(rv, int) else 0)
+
+
 app = typer.Typer(
+    cls=_OneLineErrors,
     help="CFD-in-the-loop perching: a batched vortex particle model of a glider.",
     no_args_is_help=True,
     add_completion=False,

@@ -413,3 +413,25 @@ def test_an_output_that_takes_no_file_is_refused_before_the_work(args):
     msg = _one_line_error(runner.invoke(app, args), code=2 if "/dev/full" in args else 1)
     assert "/proc/" in msg or "/dev/full" in msg
     assert "cannot write" in msg or "not a regular file" in msg
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        (["fly", "--trials", "-1"], "error: Invalid value for '--trials'"),
+        (["fly", "--condition", "foo"], "error: Invalid value for '--condition'"),
+        (["simulate", "--steps", "abc"], "error: Invalid value for '--steps'"),
+        (["tune", "--workers", "0"], "error: Invalid value for '--workers'"),
+        (["nosuch"], "error: No such command 'nosuch'"),
+        (["plan", "--bogus"], "error: No such option: --bogus"),
+    ],
+)
+def test_option_errors_are_one_line_like_every_other_error(args, expected):
+    """Click printed usage, a hint, a blank line and then the error: four lines."""
+    msg = _one_line_error(runner.invoke(app, args))
+    assert msg.startswith(expected) and msg.endswith("--help)"), msg
+
+
+def test_vpm_alone_still_prints_the_help():
+    res = runner.invoke(app, [])
+    assert "Usage: " in res.output and "Commands:" in res.output and "simulate" in res.output
