@@ -50,6 +50,11 @@ def test_mission_is_found_in_the_missions_folder_from_elsewhere(tmp_path, monkey
         ({"model": {"pair_kernel": "quick"}}, "model.pair_kernel:"),
         ({"simulation": {"initial_state": [0, 0]}}, "simulation.initial_state"),
         ({"planner": {"seed": -1}}, "planner.seed: must be >= 0"),
+        # pydantic read these as numbers: `mass: yes` flew a 1 kg glider
+        ({"glider": {"mass": True}}, "glider.mass: must be a number, got True"),
+        ({"planner": {"iterations": True}}, "planner.iterations: must be a number"),
+        ({"simulation": {"dt": "0.01"}}, "simulation.dt: must be a number, got the string"),
+        ({"simulation": {"initial_state": [0, 0, 0, 0, True, 0, 0]}}, "must be a number"),
         ([1, 2], "expected a mapping"),
     ],
 )

@@ -21,10 +21,19 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Literal, get_args, get_origin
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    TypeAdapter,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from .controller import ControllerConfig, PlannerSetup
 from .glider import PHI, XDOT, ZDOT, GliderParams
@@ -70,6 +79,26 @@ class MissionError(ValueError):
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _numbers_are_numbers(cls, value: object, info: ValidationInfo) -> object:
+        """A number field takes a number: pydantic read `mass: yes` as 1.0 and `dt: "0.01"`
+        as 0.01 (a yes/no or a quoted string in a number's place is a typo)."""
+        annotation = cls.model_fields[info.field_name].annotation
+        numeric = annotation in (float, int)
+        items = value if isinstance(value, (list, tuple)) else [value]
+        if (numeric or get_origin(annotation) in (tuple, list)) and bool not in get_args(
+            annotation
+        ):
+            for v in items:
+                if isinstance(v, bool) or (
+                    isinstance(v, (list, tuple)) and any(isinstance(x, bool) for x in v)
+                ):
+                    raise ValueError(f"must be a number, got {v!r}")
+        if numeric and isinstance(value, str):
+            raise ValueError(f"must be a number, got the string {value!r}")
+        return value
 
 
 class GliderSection(_Strict):
