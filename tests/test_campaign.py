@@ -301,6 +301,8 @@ def test_tune_checks_its_output_folder_first(tmp_path):
     (tmp_path / "t" / "best.yaml").write_text("")
     res = CliRunner().invoke(app, ["tune", "-m", m, "--out", str(tmp_path / "t")])
     assert res.exit_code == 2 and "holds an earlier search (best.yaml)" in res.stderr
+    res = CliRunner().invoke(app, ["tune", "-m", m, "--seeds", "2", "--min-seeds", "100"])
+    assert res.exit_code == 2 and "--min-seeds 100: at most --seeds (2)" in res.stderr
 
 
 def test_vpm_tune_writes_the_best_mission_and_the_table(tmp_path):

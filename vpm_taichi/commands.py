@@ -1428,6 +1428,8 @@ def tune(
     from . import campaign, flight
     from .missions import MissionError, parse_mission
 
+    if min_seeds > seeds:  # the first rung would fly every seed: there is nothing to halve
+        raise CommandError(f"--min-seeds {min_seeds}: at most --seeds ({seeds})")
     try:
         space = campaign.parse_grid(grid)
     except ValueError as err:
