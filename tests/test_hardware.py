@@ -296,7 +296,18 @@ def _vicon_connect(server: str, timeout: float) -> tuple[str, float]:
 
 def test_mocap_connect_times_out_on_a_silent_server():
     msg, took = _vicon_connect("silent", 0.5)
-    assert "no frame" in msg and 0.4 < took < 2.0
+    assert "no frame at all" in msg and 0.4 < took < 2.0
+
+
+def test_a_server_that_streams_without_our_body_says_so():
+    """The `motioncapture` mock streams frames with no rigid body: the message is about the
+    body's name, not the server (both read "no frame of rigid body 'glider'")."""
+    from vpm_taichi.hardware import HardwareError, MocapClient, MocapConfig
+
+    c = MocapClient(MocapConfig(system="mock", rigid_body="glider", connect_timeout_s=0.5))
+    with pytest.raises(HardwareError, match=r"frames, but no rigid body 'glider' in them"):
+        c.connect()
+    c.close()
 
 
 def test_mocap_connect_to_a_refused_port_times_out_in_one_line():

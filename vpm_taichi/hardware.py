@@ -358,6 +358,8 @@ class MocapClient:
         self._queue: queue.Queue[Pose] = queue.Queue(maxsize=64)
         self._stop = threading.Event()
         self._error: BaseException | None = None  # what ended the reader thread
+        self._frames = 0  # frames the backend delivered, with or without our body
+        self._others: list[str] = []  # the bodies of the last frame without ours
         self.where = f"mocap {config.system} at {config.host}"
 
     def connect(self) -> None:
@@ -403,7 +405,9 @@ class MocapClient:
                 self.mc.waitForNextFrame()
                 t = time.monotonic()
                 bodies = self.mc.rigidBodies
+                self._frames += 1
                 if name not in bodies:
+                    self._others = sorted(str(b) for b in bodies)[:5]
                     time.sleep(0.001)
                     continue
                 rb = bodies[name]
@@ -431,10 +435,13 @@ class MocapClient:
         except queue.Empty:
             if self._error is not None:
                 raise HardwareError(f"{self.where}: stream lost ({_why(self._error)})") from None
-            raise HardwareError(
-                f"{self.where}: no frame of rigid body {self.config.rigid_body!r} "
-                f"within {timeout:.2f} s"
-            ) from None
+            body = self.config.rigid_body
+            if not self._frames:  # the server said nothing: not a naming problem
+                why = "no frame at all (is the server streaming to this machine?)"
+            else:
+                others = ", ".join(repr(b) for b in self._others) or "none"
+                why = f"frames, but no rigid body {body!r} in them (bodies seen: {others})"
+            raise HardwareError(f"{self.where}: {why} within {timeout:.2f} s") from None
 
     def next_poses(self, timeout: float = 0.1) -> list[Pose]:
         """The next pose and every one queued behind it, oldest first: a control loop slower
