@@ -499,6 +499,15 @@ def test_a_characterization_spoilt_by_pressure_noise_says_so():
         characterize_ring(m.world_setup(), 15.0, 1.0, shots=2)
 
 
+def test_a_ring_too_slow_to_characterize_is_refused_at_once(tmp_path):
+    """At 1 mm/s a shot would simulate 800 s: it ran minutes with no output."""
+    mission = tmp_path / "slow.yaml"
+    mission.write_text("disturbance: {speed: 0.001}\n")
+    res = CliRunner().invoke(app, ["fly", "-m", str(mission), "--characterize", "--fast"])
+    assert res.exit_code == 2, res.output
+    assert "the ring would take" in res.stderr.strip().splitlines()[-1]
+
+
 def test_ring_bound_needs_a_disturbance():
     res = CliRunner().invoke(app, ["plan", "-m", "perch.yaml", "--ring-bound"])
     assert res.exit_code == 2

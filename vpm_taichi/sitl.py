@@ -408,6 +408,10 @@ def _crossing(t0: float, p0: float, t1: float, p1: float, level: float) -> float
     return t1 if p1 == p0 else t0 + (level - p0) / (p1 - p0) * (t1 - t0)
 
 
+#: Longest a characterization shot may simulate past the sensors [s].
+MAX_CHARACTERIZATION_S = 10.0
+
+
 def characterize_ring(
     setup: WorldSetup,
     trigger_pa: float,
@@ -437,6 +441,12 @@ def characterize_ring(
     first = np.asarray(c.sensor_position, float)
     sensors = [first, first + baseline_m * e]
     rho, dt = setup.glider.air_density, 0.01
+    passes = (baseline_m + 3.0 * c.ring.separation) / c.ring.speed
+    if passes > MAX_CHARACTERIZATION_S:  # a slow ring ran for minutes with no output
+        raise ValueError(
+            f"disturbance.speed {c.ring.speed:g} m/s: the ring would take {passes:.3g} s to pass "
+            f"the sensors (at most {MAX_CHARACTERIZATION_S:g} s a shot)"
+        )
     core = c.ring.core_radius if c.ring.core_radius is not None else setup.vpm.core_radius
     speeds, offsets, gammas = [], [], []
     early = 0  # shots where a sensor's trigger fired before the ring (on the noise)
