@@ -213,3 +213,13 @@ def test_a_plan_that_is_not_finite_is_refused_not_saved(tmp_path):
     assert res.exit_code == 2, res.output
     assert "the plan is not finite" in res.stderr.strip().splitlines()[-1]
     assert not out.exists()
+
+
+def test_a_plan_that_cannot_fit_in_memory_is_refused_before_it_starts(tmp_path):
+    """65 536 samples × 10 000 steps: MPPI alone would keep 65 536 × 10 001 inputs per
+    iteration (5 GB each); it ran for minutes and failed allocating."""
+    mission = tmp_path / "m.yaml"
+    mission.write_text("planner: {samples: 65536, horizon_steps: 10000}\n")
+    res = CliRunner().invoke(app, ["plan", "-m", str(mission), "--out", str(tmp_path / "p.npz")])
+    assert res.exit_code == 2, res.output
+    assert "GiB available" in res.stderr.strip().splitlines()[-1]

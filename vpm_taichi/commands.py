@@ -208,6 +208,36 @@ def _cannot_write(option: str, path: Path, err: OSError) -> CommandError:
     return CommandError(f"{option} {path}: cannot write ({err.strerror or err})", 1)
 
 
+def available_memory() -> int | None:
+    """MemAvailable [bytes] from /proc/meminfo (None where there is none)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def check_planner_memory(m, iterations: int) -> None:
+    """A plan that could not fit in memory is refused before it starts (65 536 samples ×
+    600 steps ran 212 s and then failed allocating): MPPI keeps every iteration's K × N
+    inputs and costs, and a batch of K rollouts holds its trajectories, loads and vortices."""
+    from .rollout import free_slots
+
+    k, n = m.planner.samples, m.planner.horizon_steps
+    vpm = m.model.params()
+    per_rollout = (n + 1) * 7 + n * 9 + 4 * free_slots(vpm) + 5 * (vpm.bound_vortices + 2)
+    need = 8 * k * (iterations * (n + 1) + 2 * per_rollout)
+    have = available_memory()
+    if have is not None and need > 0.8 * have:
+        raise CommandError(
+            f"planner.samples {k} × horizon_steps {n} × {iterations} iterations needs about "
+            f"{need / 2**30:.3g} GiB; this machine has {have / 2**30:.3g} GiB available"
+        )
+
+
 _RUNS = itertools.count()
 
 
@@ -621,6 +651,7 @@ def plan(
         n = m.planner.horizon_steps
         mean0 = scenarios.elevator_rates(m.simulation.elevator_rate_schedule, n, sim.dt)
         its = iterations or m.planner.offline_iterations
+        check_planner_memory(m, its)
         result = planner.plan(base, mean0, ring, iterations=its)
         if not plan_is_finite(result):  # `vpm simulate --plan` and `vpm fly` refuse it
             raise CommandError(
@@ -1212,6 +1243,7 @@ def fly(
                 except HardwareError as err:
                     raise CommandError(f"cannot start the flight: {err}", 1) from None
             if plan0 is None:
+                check_planner_memory(m, m.planner.offline_iterations)
                 note("planning the perch before launch ...")
                 plan0 = flight.offline_plan(m, perching.PerchPlanner(sim, m.perch_settings()))
                 if not plan_is_finite(plan0):
