@@ -138,9 +138,9 @@ def test_a_bad_sweep_state_or_range_is_one_line(tmp_path, args, expected):
     assert len(lines) == 1 and expected in lines[0], lines
 
 
-def test_a_sweep_figure_that_cannot_be_written_is_one_line_and_keeps_the_plan(tmp_path):
-    """The folder exists (the checks before the work pass) but takes no file: one line,
-    exit 1, and the plan and its log written before are kept."""
+def test_a_sweep_figure_that_cannot_be_written_is_refused_before_the_plan(tmp_path):
+    """The folder exists but takes no file: the plan and the sweep ran, then a traceback.
+    Now one line before any work, nothing written."""
     mission = tmp_path / "m.yaml"
     mission.write_text(TINY)
     out, log = tmp_path / "p.npz", tmp_path / "p.rrd"
@@ -151,8 +151,7 @@ def test_a_sweep_figure_that_cannot_be_written_is_one_line_and_keeps_the_plan(tm
     assert res.exit_code == 1, res.output
     lines = [ln for ln in res.stderr.strip().splitlines() if not ln.startswith("[Taichi]")]
     assert len(lines) == 1 and lines[0].startswith("error: --figure /proc/sweep.png: cannot write")
-    assert Plan.load(out).gains.shape == (40, 7)
-    assert "/world/plan/nominal" in {c.entity_path for c in RrdReader(log).stream()}
+    assert not out.exists() and not log.exists()
 
 
 def test_vpm_plan_writes_plan_log_and_sweep(tmp_path):
