@@ -231,9 +231,9 @@ def test_sigterm_on_a_campaign_is_one_line_and_exit_1(tmp_path):
     p.send_signal(signal.SIGTERM)
     _, rest = p.communicate(timeout=120)
     assert p.returncode == 1, rest
-    assert rest.strip().splitlines()[-1] == (
-        "error: interrupted (SIGTERM) before launch: nothing was flown"
-    )
+    # before launch, or (the plan is quick) as the trials fly: either way one line
+    assert rest.strip().splitlines()[-1].startswith("error: interrupted (SIGTERM)"), rest
+    assert "Traceback" not in rest
 
 
 def test_real_time_flights_are_never_distributed(tmp_path):

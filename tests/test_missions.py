@@ -77,6 +77,18 @@ def test_malformed_yaml_names_the_line(tmp_path):
         load_mission(p)
 
 
+def test_exponents_are_numbers_and_quoted_numbers_are_not(tmp_path):
+    """YAML 1.1 reads 1e-3 as a string (pydantic then took it as a number, so a quoted
+    "0.01" passed too): an exponent is a number, a quoted number is refused."""
+    p = tmp_path / "m.yaml"
+    p.write_text("model: {core_radius_chords: 2e-2}\nglider: {gravity: 9.81e0}\n")
+    m = load_mission(p)
+    assert m.model.core_radius_chords == 0.02 and m.glider.gravity == 9.81
+    p.write_text('simulation: {dt: "0.01"}\n')
+    with pytest.raises(MissionError, match="simulation.dt: must be a number, got the string"):
+        load_mission(p)
+
+
 def test_a_pipe_is_not_read_as_a_mission(tmp_path):
     """Opening a FIFO for reading blocks until a writer comes: it hung `vpm simulate`."""
     import os

@@ -372,6 +372,8 @@ def parse_grid(specs: Iterable[str]) -> dict[str, list]:
     ValueError with the spec at fault."""
     import yaml
 
+    from .missions import load_yaml
+
     grid: dict[str, list] = {}
     for spec in specs:
         key, sep, values = spec.partition("=")
@@ -382,7 +384,7 @@ def parse_grid(specs: Iterable[str]) -> dict[str, list]:
         if not text.startswith("["):
             text = f"[{text}]"
         try:
-            parsed = yaml.safe_load(text)
+            parsed = load_yaml(text)
         except yaml.YAMLError:
             raise ValueError(f"--grid {spec!r}: the values are not a YAML list") from None
         if not isinstance(parsed, list) or not parsed:

@@ -19,6 +19,7 @@ not UTF-8 text, nesting deeper than `MAX_DEPTH`, or aliases that would expand to
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Literal, get_args, get_origin
@@ -706,6 +707,24 @@ def _decode(raw: bytes, source: str) -> str:
         ) from None
 
 
+class _Loader(yaml.SafeLoader):
+    """YAML 1.1 reads `1e-3` and `2.5e9` as strings (it wants a dot and a sign in the
+    exponent): here they are numbers, as YAML 1.2 and every reader of the file take them,
+    so a string left in a number's place is one the user quoted."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
+
+
+def load_yaml(text: str) -> object:
+    """YAML as missions (and `vpm tune --grid` values) read it."""
+    return yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader
+
+
 def load_mission(path: str | Path) -> Mission:
     """Read and validate a mission YAML file."""
     try:
@@ -726,7 +745,7 @@ def load_mission(path: str | Path) -> Mission:
     text = _decode(raw, source)
     try:
         _check_yaml_shape(text, source)
-        data = yaml.safe_load(text)
+        data = load_yaml(text)
     except MissionError:
         raise
     except yaml.YAMLError as err:
