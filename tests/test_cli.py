@@ -165,6 +165,7 @@ def test_truncated_plan_file_is_one_line(tmp_path):
         ({"gains": np.zeros((3, 7), complex)}, "its gains is not real numbers (complex128)"),
         ({"dt": 1e-300}, "time step 1e-300 is not a plan's"),
         ({"delay_steps": 3}, "its delay of 3 steps does not fit its 3 steps"),
+        ({"u_nominal": np.zeros(0)}, "its u_nominal has shape (0,): no steps to fly"),
         ({"meta": "[1, 2]"}, "not a readable plan file"),
         ({"meta": '{"dt": 0.01, "delay_steps": null}'}, "not a readable plan file"),
     ],
@@ -178,9 +179,8 @@ def test_a_plan_file_unfit_to_fly_is_refused_before_launch(tmp_path, defect, mes
 
     parts = {"dt": 0.01, "x_nominal": np.zeros((4, 7)), "gains": np.zeros((3, 7))}
     parts |= {k: v for k, v in defect.items() if k in ("dt", "x_nominal", "gains")}
-    plan = Plan(
-        parts["dt"], parts["x_nominal"], np.zeros(3), parts["gains"], np.zeros(3), [1.0], {}, {}
-    )
+    u = defect.get("u_nominal", np.zeros(3))
+    plan = Plan(parts["dt"], parts["x_nominal"], u, parts["gains"], np.zeros(3), [1.0], {}, {})
     plan.delay_steps = defect.get("delay_steps", 0)
     path = tmp_path / "p.npz"
     plan.save(path)

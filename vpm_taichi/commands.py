@@ -109,6 +109,8 @@ def _plan_defect(plan) -> str | None:
         "x_nominal": (plan.x_nominal, (n + 1, NX)),
         "gains": (plan.gains, (n, NX)),
     }
+    if n < 1:
+        return f"its u_nominal has shape {plan.u_nominal.shape}: no steps to fly"
     if (plan.A is None) != (plan.B is None):
         return "it has one of the fitted A and B, not both"
     if plan.A is not None:
@@ -116,7 +118,7 @@ def _plan_defect(plan) -> str | None:
     for name, (a, shape) in shapes.items():
         if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
             return f"its {name} is not real numbers ({a.dtype})"
-        if n < 1 or a.shape != shape:
+        if a.shape != shape:
             return f"its {name} has shape {a.shape}, not {shape} (N = len(u_nominal))"
         if not np.isfinite(a).all():
             return f"its {name} is not finite"
