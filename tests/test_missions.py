@@ -122,6 +122,9 @@ def test_missing_file(tmp_path):
         ({"simulation": {"elevator_rate_schedule": [[100, -4]]}}, "after the flight ends"),
         ({"planner": {"noise_smoothing_steps": 1000}}, "longer than the horizon"),
         ({"controller": {"min_replan_steps": 10000}}, "no replan would ever run"),
+        ({"controller": {"replan_hz": 1e-9}}, "longer than the 0.77 s horizon"),
+        ({"disturbance": {"inject_time": 60}}, "the ring would never be fired"),
+        ({"sitl": {"mocap_noise_m": 1e9}}, "sitl.mocap_noise_m"),
         (  # Γ = 44 798 m²/s at a = 0.872 m, −96.5 at 1 m (ln(8R/a) − 1/4 → 0 and below)
             {"disturbance": {"core_radius": 0.872}},
             "disturbance.core_radius 0.872 m is more than a quarter of the separation",

@@ -196,6 +196,9 @@ class RayPool:
                     lost.append(f"{describe(item)} failed: {_last_line(cause)}")
                     idle.append(actor)
                     continue
+                except ray.exceptions.RayError as err:  # its result lost, the node gone, OOM
+                    lost.append(f"{describe(item)}: lost by Ray ({type(err).__name__})")
+                    continue
                 idle.append(actor)
                 yield i, result
         if lost:

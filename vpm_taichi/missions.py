@@ -408,8 +408,9 @@ class SitlSection(_Strict):
         _WORLD.truth_max_wake_particles
     )
     launch_std: Weights7 = _WORLD.launch_std
-    mocap_noise_m: Annotated[float, Field(ge=0)] = _WORLD.mocap_noise_m
-    mocap_noise_rad: Annotated[float, Field(ge=0)] = _WORLD.mocap_noise_rad
+    # a motion-capture system's noise is mm and mrad; 1e9 made every flight abort
+    mocap_noise_m: Annotated[float, Field(ge=0, le=1.0)] = _WORLD.mocap_noise_m
+    mocap_noise_rad: Annotated[float, Field(ge=0, le=1.0)] = _WORLD.mocap_noise_rad
     mocap_latency_s: Annotated[float, Field(ge=0, le=0.5)] = _WORLD.mocap_latency_s
     link_latency_s: Annotated[float, Field(ge=0, le=0.5)] = _WORLD.link_latency_s
     operator_jitter_s: Annotated[float, Field(ge=0, le=1)] = _WORLD.operator_jitter_s
@@ -792,12 +793,23 @@ def _inconsistent(m: Mission) -> list[str]:
             f"planner.noise_smoothing_steps {m.planner.noise_smoothing_steps} is longer than "
             f"the horizon ({n} steps)"
         )
+    horizon_s = n * sim.dt
+    if 1.0 / m.controller.replan_hz > horizon_s:
+        out.append(
+            f"controller.replan_hz {m.controller.replan_hz:g}: one replan every "
+            f"{1.0 / m.controller.replan_hz:.3g} s, longer than the {horizon_s:g} s horizon"
+        )
     if m.controller.min_replan_steps >= n:
         out.append(
             f"controller.min_replan_steps {m.controller.min_replan_steps} is not shorter than "
             f"the horizon ({n} steps): no replan would ever run"
         )
     d = m.disturbance
+    if d is not None and d.inject_time >= end:
+        out.append(
+            f"disturbance.inject_time {d.inject_time:g} s is after the flight ends "
+            f"({end:g} s): the ring would never be fired"
+        )
     if d is not None and d.core_radius > d.separation / 4:
         out.append(
             f"disturbance.core_radius {d.core_radius:g} m is more than a quarter of the "
