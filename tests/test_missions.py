@@ -50,6 +50,7 @@ def test_mission_is_found_in_the_missions_folder_from_elsewhere(tmp_path, monkey
         ({"model": {"pair_kernel": "quick"}}, "model.pair_kernel:"),
         ({"simulation": {"initial_state": [0, 0]}}, "simulation.initial_state"),
         ({"planner": {"seed": -1}}, "planner.seed: must be >= 0"),
+        ({"controller": {"replan_hz": 1e-9}}, "controller.replan_hz: must be >= 0.1"),
         # pydantic read these as numbers: `mass: yes` flew a 1 kg glider
         ({"glider": {"mass": True}}, "glider.mass: must be a number, got True"),
         ({"planner": {"iterations": True}}, "planner.iterations: must be a number"),
@@ -122,7 +123,6 @@ def test_missing_file(tmp_path):
         ({"simulation": {"elevator_rate_schedule": [[100, -4]]}}, "after the flight ends"),
         ({"planner": {"noise_smoothing_steps": 1000}}, "longer than the horizon"),
         ({"controller": {"min_replan_steps": 10000}}, "no replan would ever run"),
-        ({"controller": {"replan_hz": 1e-9}}, "longer than the 0.77 s horizon"),
         ({"disturbance": {"inject_time": 60}}, "the ring would never be fired"),
         ({"sitl": {"mocap_noise_m": 1e9}}, "sitl.mocap_noise_m"),
         (  # Γ = 44 798 m²/s at a = 0.872 m, −96.5 at 1 m (ln(8R/a) − 1/4 → 0 and below)

@@ -291,7 +291,7 @@ class ControllerSection(_Strict):
     """The NMPC (paper §IV-C) and its estimator and safety limits."""
 
     rate_hz: Annotated[float, Field(ge=10, le=1000)] = _CONTROLLER.rate_hz
-    replan_hz: Annotated[float, Field(gt=0, le=100)] = _CONTROLLER.replan_hz
+    replan_hz: Annotated[float, Field(ge=0.1, le=100)] = _CONTROLLER.replan_hz  # 1e-9: none
     planning_latency_s: Annotated[float, Field(gt=0, le=1)] = _CONTROLLER.planning_latency_s
     replan_iterations: Annotated[int, Field(ge=1, le=100)] = _CONTROLLER.replan_iterations
     min_replan_steps: Annotated[int, Field(ge=1, le=10000)] = _CONTROLLER.min_replan_steps
@@ -792,12 +792,6 @@ def _inconsistent(m: Mission) -> list[str]:
         out.append(
             f"planner.noise_smoothing_steps {m.planner.noise_smoothing_steps} is longer than "
             f"the horizon ({n} steps)"
-        )
-    horizon_s = n * sim.dt
-    if 1.0 / m.controller.replan_hz > horizon_s:
-        out.append(
-            f"controller.replan_hz {m.controller.replan_hz:g}: one replan every "
-            f"{1.0 / m.controller.replan_hz:.3g} s, longer than the {horizon_s:g} s horizon"
         )
     if m.controller.min_replan_steps >= n:
         out.append(
