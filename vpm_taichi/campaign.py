@@ -457,6 +457,11 @@ class TuneTrial:
         return _median_worst(list(self.errors.values()))
 
     @property
+    def holdout_median(self) -> float | None:
+        """The held-apart seeds' median, the same way (None: none flown)."""
+        return _median_worst(self.holdout) if self.holdout else None
+
+    @property
     def flown_errors(self) -> list[float]:
         """The tuning seeds' final errors (a flight aborted on its first frame has none)."""
         return [v for v in self.errors.values() if math.isfinite(v)]
@@ -470,7 +475,7 @@ class TuneTrial:
             "median_m": self.median,
             "mean_m": float(np.mean(e)) if (e := self.flown_errors) else None,
             "aborted": self.aborted,
-            "holdout_median_m": _median_worst(self.holdout) if self.holdout else None,
+            "holdout_median_m": self.holdout_median,
         }
 
 

@@ -206,6 +206,15 @@ RUN_FILE_SUFFIXES = (".rrd", ".png", ".pdf", ".svg", ".csv", ".yaml", ".npz")
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
 
 
+def _interrupted(err: BaseException, rest: str) -> CommandError:
+    """Ctrl-C (exit 130) or SIGTERM (`flight.FlightInterrupted`, exit 1) as the one line
+    `interrupted (NAME)` + `rest`."""
+    name = getattr(err, "signal_name", "Ctrl-C")
+    return CommandError(
+        f"interrupted ({name}){rest}", 130 if isinstance(err, KeyboardInterrupt) else 1
+    )
+
+
 def _cannot_write(option: str, path: Path, err: OSError) -> CommandError:
     return CommandError(f"{option} {path}: cannot write ({err.strerror or err})", 1)
 
@@ -1256,11 +1265,7 @@ def fly(
         except (KeyboardInterrupt, flight.FlightInterrupted) as err:
             for part in hw.values():
                 part.close()
-            name = getattr(err, "signal_name", "Ctrl-C")
-            code = 130 if isinstance(err, KeyboardInterrupt) else 1
-            raise CommandError(
-                f"interrupted ({name}) before launch: nothing was flown", code
-            ) from None
+            raise _interrupted(err, " before launch: nothing was flown") from None
 
         def record(c: str, i: int, log) -> None:
             path = out_dir / f"{c}-{i:02d}.rrd"
@@ -1361,11 +1366,7 @@ def _fly_distributed(
             f"{err.message} ({len(flown)} of {len(items)} flown)", err.code
         ) from None
     except (KeyboardInterrupt, flight.FlightInterrupted) as err:
-        name = getattr(err, "signal_name", "Ctrl-C")
-        raise CommandError(
-            f"interrupted ({name}): {len(flown)} of {len(items)} trials flown and logged",
-            130 if isinstance(err, KeyboardInterrupt) else 1,
-        ) from None
+        raise _interrupted(err, f": {len(flown)} of {len(items)} trials flown and logged") from None
     return flown
 
 
@@ -1390,7 +1391,7 @@ class TuneReport:
     def at_least_as_good(self) -> bool | None:
         """The best's held-apart median is no worse than the given mission's (None: no
         held-apart seeds flown)."""
-        b, s = self.best.row()["holdout_median_m"], self.trials[0].row()["holdout_median_m"]
+        b, s = self.best.holdout_median, self.trials[0].holdout_median
         if b is None or s is None:
             return None
         return bool(b <= s)
@@ -1411,7 +1412,7 @@ class TuneReport:
             )
         verdict = self.at_least_as_good
         if verdict is not None:
-            b, s = self.best.row()["holdout_median_m"], self.trials[0].row()["holdout_median_m"]
+            b, s = self.best.holdout_median, self.trials[0].holdout_median
             lines.append(
                 f"held-apart seeds {self.holdout_seeds[0]}..{self.holdout_seeds[-1]}: best "
                 f"{100 * b:.1f} cm against the mission's {100 * s:.1f} cm: "
@@ -1552,11 +1553,7 @@ def tune(
     except campaign.CampaignError as err:
         raise CommandError(err.message, err.code) from None
     except (KeyboardInterrupt, flight.FlightInterrupted) as err:  # a flight's log said so
-        name = getattr(err, "signal_name", "Ctrl-C")
-        raise CommandError(
-            f"interrupted ({name}) during the search: nothing written",
-            130 if isinstance(err, KeyboardInterrupt) else 1,
-        ) from None
+        raise _interrupted(err, " during the search: nothing written") from None
     best_data = campaign.with_overrides(base, best.overrides)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)

@@ -413,6 +413,12 @@ class PlannerSetup:
     min_replan_steps: int
 
 
+def error_line(err: BaseException) -> str:
+    """`Type: first line` of an exception (at most 160 characters of it), for one-line reports."""
+    line = (str(err).splitlines() or [""])[0][:160]
+    return f"{type(err).__name__}: {line}"
+
+
 def _planner_main(conn, setup: PlannerSetup, threads: int | None) -> None:
     """The planner process. Ctrl-C is the control process's to handle (it sends neutral and
     writes the log, then closes us), so SIGINT is ignored here; any error goes back over
@@ -439,9 +445,8 @@ def _planner_main(conn, setup: PlannerSetup, threads: int | None) -> None:
     except (EOFError, BrokenPipeError):
         return  # the control process is gone
     except Exception as err:  # noqa: BLE001 - every failure is reported, as one line
-        line = (str(err).splitlines() or [""])[0][:160]
         try:
-            conn.send(("error", f"{type(err).__name__}: {line}"))
+            conn.send(("error", error_line(err)))
         except (OSError, BrokenPipeError):
             pass
 
@@ -483,10 +488,7 @@ class PlannerProcess:
             child.close()  # ours closed: a child that dies is an EOF, not a 60 s wait
         except Exception as err:  # noqa: BLE001 - e.g. out of processes, an unpicklable setup
             self._proc = None
-            line = (str(err).splitlines() or [""])[0][:160]
-            raise PlannerError(
-                f"the planner process could not start: {type(err).__name__}: {line}"
-            ) from None
+            raise PlannerError(f"the planner process could not start: {error_line(err)}") from None
         try:
             first = self._conn.recv() if self._conn.poll(timeout) else None
         except (EOFError, OSError):

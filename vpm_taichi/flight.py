@@ -30,7 +30,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import perching, scenarios
-from .controller import NMPC, ControllerConfig, PlannerError, PlannerProcess, replan
+from .controller import (
+    NMPC,
+    ControllerConfig,
+    PlannerError,
+    PlannerProcess,
+    error_line,
+    replan,
+)
 from .estimator import StateEstimator
 from .glider import PHI, XDOT, X, Z
 from .hardware import HardwareError, MocapClient, PressureTrigger, RelayLink
@@ -341,7 +348,6 @@ class _Flight:
         self.oracle_done = False
         self.event: str | None = None  # the ring entered the model: replan at once
         self.t_prev: float | None = None  # the previous frame's time (elevator integration)
-        self.planner_up = True  # False once the planner failed: no more replans
         self.t0_wall = 0.0  # perf_counter at launch (real time: the flight's clock)
         self.world_s = 0.0  # real-time SITL: this tick's wall time in the simulated world
 
@@ -485,7 +491,7 @@ class _Flight:
 
     def replan(self, t: float, x_hat: np.ndarray) -> None:
         """Replan (`_replan`) until the planner fails; then fly on the policy already held."""
-        if not self.planner_up:
+        if self.log.planner_fault is not None:  # it failed: no more replans
             return
         try:
             self._replan(t, x_hat)
@@ -494,11 +500,9 @@ class _Flight:
         except Exception as err:  # noqa: BLE001 - lock-step: the planner runs in this process
             if not self.fast:
                 raise
-            line = (str(err).splitlines() or [""])[0][:160]
-            self._planner_failed(t, f"the planner failed: {type(err).__name__}: {line}")
+            self._planner_failed(t, f"the planner failed: {error_line(err)}")
 
     def _planner_failed(self, t: float, reason: str) -> None:
-        self.planner_up = False
         self.pending.clear()
         self.log.planner_fault = f"{reason} at t = {t:.3f} s"
         self.log.planner_fault_t = t
