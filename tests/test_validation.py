@@ -4,7 +4,7 @@ import json
 
 import numpy as np
 import pytest
-from scipy.signal import savgol_coeffs
+from scipy.signal import savgol_coeffs, savgol_filter
 from typer.testing import CliRunner
 
 from cli import app
@@ -66,6 +66,24 @@ def test_savitzky_golay_recovers_acceleration_under_mocap_noise():
     noise = sigma * np.linalg.norm(savgol_coeffs(window, 3, deriv=2, delta=dt))
     assert noisy < 1.5 * (noise + bias)
     assert noisy > 0.5 * noise  # the noise really was there
+
+
+def test_savitzky_golay_fits_the_true_times_of_uneven_mocap():
+    """Mocap drops frames (a marker occluded) and jitters its stamps: a cubic sampled at
+    120 Hz with ±1 ms jitter and frames 40–42 and 90 missing has its value and first two
+    derivatives recovered exactly, edges included; on a uniform grid the filter is
+    scipy's Savitzky–Golay."""
+    rng = np.random.default_rng(1)
+    t = np.arange(0, 1.2, 1 / 120) + rng.uniform(-1e-3, 1e-3, 144)
+    t = np.delete(t, [40, 41, 42, 90])
+    c = (0.3, -1.0, 4.0, 2.5)
+    y = c[0] + c[1] * t + c[2] * t**2 + c[3] * t**3
+    exact = [y, c[1] + 2 * c[2] * t + 3 * c[3] * t**2, 2 * c[2] + 6 * c[3] * t]
+    for d in (0, 1, 2):
+        np.testing.assert_allclose(savgol(t, y, 15, 3, d), exact[d], rtol=0, atol=1e-8)
+    u = np.arange(0, 1.2, 1 / 120)
+    ref = savgol_filter(np.sin(6 * u), 15, 3, deriv=2, delta=1 / 120, mode="interp")
+    np.testing.assert_allclose(savgol(u, np.sin(6 * u), 15, 3, 2), ref, rtol=0, atol=1e-9)
 
 
 def _csv(tmp_path, text):

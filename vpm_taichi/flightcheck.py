@@ -30,7 +30,6 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-from scipy.signal import savgol_filter
 
 from . import numpy_model
 from .estimator import ServoModel
@@ -246,9 +245,23 @@ def read_recording(path: Path, mocap_latency: float = 0.0) -> Trajectory:
 
 
 def savgol(t: np.ndarray, y: np.ndarray, window: int, order: int, deriv: int) -> np.ndarray:
-    """Savitzky–Golay derivative of y on its (uniform on average) time grid."""
-    dt = float(np.mean(np.diff(t)))
-    return savgol_filter(y, window, order, deriv=deriv, delta=dt, mode="interp")
+    """The `deriv`-th derivative of y at each sample: Savitzky–Golay's least-squares
+    polynomial of `order` over `window` samples, fitted on the true times, so a frame the
+    mocap dropped (a gap of 2Δt while the wing occludes a marker) or jitter in its stamps
+    biases nothing (the uniform-grid filter read a 2Δt gap as Δt: a parabola's second
+    derivative came out several times too large beside it). The first and last half-window
+    take the polynomial of the first and last full window, as scipy's mode="interp"."""
+    t, y = np.asarray(t, float), np.asarray(y, float)
+    n, h = len(t), window // 2
+    # window i spans samples [start_i, start_i + window); sample i is read from the window
+    # centred on it, the edges from the first and last window
+    start = np.clip(np.arange(n) - h, 0, n - window)
+    idx = start[:, None] + np.arange(window)
+    scale = max(float(t[-1] - t[0]) / (n - 1), 1e-300)  # times in samples: well conditioned
+    tau = (t[idx] - t[:, None]) / scale  # (n, window), 0 at the sample itself
+    vander = tau[..., None] ** np.arange(order + 1)  # (n, window, order + 1)
+    coef = np.linalg.pinv(vander) @ y[idx][..., None]  # (n, order + 1, 1)
+    return math.factorial(deriv) * coef[:, deriv, 0] / scale**deriv
 
 
 @dataclass
