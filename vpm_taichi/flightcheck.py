@@ -2,10 +2,10 @@
 
 Input: `vpm fly` recordings (.rrd; their raw mocap poses, and φ from the SITL truth or the
 estimate) or a motion-capture CSV. The measured body-z acceleration comes from smoothing
-differentiation (Savitzky–Golay) of x(t), z(t); the same motion is replayed through the VPM
-(prescribed kinematics, its wake simulated along) and through the quasi-static flat plate,
-and each model's body-z acceleration a·n, n = (−sin θ, cos θ), is compared with the measured
-one.
+differentiation (Savitzky–Golay, fitted on the frames' own times) of x(t), z(t); the same
+motion is replayed through the VPM (prescribed kinematics, its wake simulated along) and
+through the quasi-static flat plate, and each model's body-z acceleration a·n,
+n = (−sin θ, cos θ), is compared with the measured one.
 
 CSV format (header required, SI units, one row per mocap frame):
 ``t, x, z, theta`` and either ``phi`` (elevator angle [rad]) or ``elevator_cmd`` (commanded
