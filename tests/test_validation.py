@@ -104,6 +104,10 @@ def _rows(n=30):
         ("t,x,z,theta,phi\n" + _rows(5) + "\n0.01,0,0,0,0\n", "row 7, column 't'"),
         ("t,x,z,theta,phi\n" + _rows(3) + "\n0.5,nan,0,0,0\n", "row 5, column 'x'"),
         ("t,x,z,theta,phi\n" + _rows(3) + "\n0.5,1,,0,0\n", "row 5, column 'z'"),
+        # degrees where radians go: a perch's 135° pitch, a 20° elevator
+        ("t,x,z,theta,phi\n" + _rows(3) + "\n0.5,1,0,135,0\n", "row 5, column 'theta'"),
+        ("t,x,z,theta,phi\n" + _rows(3) + "\n0.5,1,0,1,20\n", "row 5, column 'phi'"),
+        ("t,x,z,theta,elevator_cmd\n" + _rows(3) + "\n0.5,1,0,1,-1.2\n", "elevator's range"),
     ],
 )
 def test_bad_csv_is_refused_naming_row_or_column(tmp_path, text, message):
@@ -114,9 +118,15 @@ def test_bad_csv_is_refused_naming_row_or_column(tmp_path, text, message):
     assert res.exit_code == 2 and message in res.stderr and "Traceback" not in res.stderr
 
 
+def test_the_same_flight_twice_is_refused(tmp_path):
+    p = _csv(tmp_path, "t,x,z,theta,phi\n" + _rows())
+    res = CliRunner().invoke(app, ["validate", "flight", str(p), str(tmp_path / "." / "f.csv")])
+    assert res.exit_code == 2 and "given twice" in res.stderr and "Traceback" not in res.stderr
+
+
 def test_csv_with_elevator_command_passes_through_the_servo(tmp_path):
     rows = "\n".join(f"{i / 120},{i * 0.05},0,0.1,{0.5 if i >= 10 else 0}" for i in range(40))
-    traj = read_csv(_csv(tmp_path, "t,x,z,theta,elevator_cmd\n" + rows), elevator_rate_max=13.0)
+    traj = read_csv(_csv(tmp_path, "t,x,z,theta,elevator_cmd\n" + rows))
     assert traj.phi[10] == 0.0 and traj.phi[11] == pytest.approx(13.0 / 120)
     assert traj.phi[-1] == pytest.approx(0.5)
 
@@ -129,7 +139,7 @@ def test_the_replays_start_up_is_left_out_for_the_same_time_at_any_step(tmp_path
     from vpm_taichi.model import VPMParams
 
     rows = "\n".join(f"{i / 120},{7 * i / 120},0,0.1,0" for i in range(60))
-    traj = read_csv(_csv(tmp_path, "t,x,z,theta,phi\n" + rows), elevator_rate_max=13.0)
+    traj = read_csv(_csv(tmp_path, "t,x,z,theta,phi\n" + rows))
     first = {}
     for dt in (0.01, 0.001):
         c = replay(traj, GliderParams(), VPMParams(), dt)

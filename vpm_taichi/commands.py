@@ -1688,6 +1688,11 @@ def validate_flight(
 ) -> FlightCheckReport:
     """Body-z acceleration: measured against the VPM and the flat plate (paper §V-C)."""
     check_output("--out", out, folder=True)
+    seen: dict[Path, Path] = {}
+    for p in logs:  # one flight twice would count twice in the pooled statistics
+        if p.resolve() in seen:
+            raise CommandError(f"{p}: given twice (as {seen[p.resolve()]} before)")
+        seen[p.resolve()] = p
     m = load(mission, {} if dt is None else {"simulation.dt": dt})
     from . import flightcheck as fc
 
@@ -1695,7 +1700,7 @@ def validate_flight(
     for p in logs:
         try:
             if p.suffix.lower() == ".csv":
-                trajs.append(fc.read_csv(p, m.glider.elevator_rate_max))
+                trajs.append(fc.read_csv(p, m.glider.params()))
             else:
                 trajs.append(fc.read_recording(p, m.controller.mocap_latency_s))
         except fc.FlightDataError as err:

@@ -15,8 +15,9 @@ surrounding spaces. UTF-8 (with or without the BOM Excel writes) or UTF-16 with 
 anything else is refused as not text. Times are taken relative to the first row.
 
 What is refused, each with one line naming the row, the column or the rate it found: a
-sampling rate outside 10 Hz–10 kHz (a time column in ms or µs), positions beyond ±10 km or
-angles beyond ±100 rad, more than `MAX_ROWS` rows, a replay longer than
+sampling rate outside 10 Hz–10 kHz (a time column in ms or µs), positions beyond ±10 km,
+a pitch beyond ±2π rad or an elevator angle (or command) more than 0.1 rad outside the
+glider's travel (degrees, or another glider), more than `MAX_ROWS` rows, a replay longer than
 `MAX_REPLAY_STEPS` model steps, and a replay whose accelerations are not finite.
 """
 
@@ -51,7 +52,10 @@ MAX_ROWS = 1_000_000
 MAX_REPLAY_STEPS = 20_000
 RATE_HZ = (10.0, 10_000.0)
 MAX_POSITION_M = 1e4
-MAX_ANGLE_RAD = 100.0
+#: A perch pitches up to ~2.4 rad; beyond one turn the column is in degrees (or unwrapped).
+MAX_PITCH_RAD = 2.0 * math.pi
+#: A measured elevator angle may read this far past the glider's travel (trim, calibration).
+ELEVATOR_SLACK_RAD = 0.1
 MAX_ACCELERATION = 1e6  # m/s²: beyond this a replay has diverged, whatever the input
 
 
@@ -89,7 +93,10 @@ class Trajectory:
     phi: np.ndarray
 
 
-def read_csv(path: Path, elevator_rate_max: float = 13.0) -> Trajectory:
+def read_csv(path: Path, glider: GliderParams | None = None) -> Trajectory:
+    """A motion-capture CSV (module docstring); `glider` gives the elevator's range and
+    rate (default: the R1's)."""
+    glider = glider or GliderParams()
     try:
         with open(path, "rb") as f:
             raw = f.read(MAX_CSV_BYTES + 1)
@@ -99,12 +106,12 @@ def read_csv(path: Path, elevator_rate_max: float = 13.0) -> Trajectory:
         raise FlightDataError(f"{path}: larger than {MAX_CSV_BYTES >> 20} MiB")
     text = _decode(raw, path)
     try:
-        return _parse_csv(io.StringIO(text, newline=""), path, elevator_rate_max)
+        return _parse_csv(io.StringIO(text, newline=""), path, glider)
     except csv.Error as err:  # a NUL byte, a field over the csv module's limit
         raise FlightDataError(f"{path}: not a readable CSV ({_short(str(err), 60)})") from None
 
 
-def _parse_csv(f: io.StringIO, path: Path, elevator_rate_max: float) -> Trajectory:
+def _parse_csv(f: io.StringIO, path: Path, glider: GliderParams) -> Trajectory:
     reader = csv.reader(f)
     header = [h.strip().strip("\ufeff").strip().lower() for h in next(reader, [])]
     missing = [c for c in REQUIRED if c not in header]
@@ -131,7 +138,7 @@ def _parse_csv(f: io.StringIO, path: Path, elevator_rate_max: float) -> Trajecto
                 raise FlightDataError(f"{path}: row {n}, column {c!r}: {v} is not finite")
         if rows and vals[0] <= rows[-1][0]:
             raise FlightDataError(f"{path}: row {n}, column 't': time does not increase")
-        _check_magnitudes(path, f"row {n}", dict(zip(cols, vals, strict=True)))
+        _check_magnitudes(path, f"row {n}", dict(zip(cols, vals, strict=True)), glider)
         rows.append(vals)
         if len(rows) > MAX_ROWS:
             raise FlightDataError(f"{path}: more than {MAX_ROWS} rows")
@@ -142,17 +149,28 @@ def _parse_csv(f: io.StringIO, path: Path, elevator_rate_max: float) -> Trajecto
     if not (np.diff(a[:, 0]) > 0).all():
         raise FlightDataError(f"{path}: column 't': times too close to tell apart")
     check_sampling(str(path), a[:, 0])
-    phi = a[:, 4] if elev == "phi" else _servo(a[:, 0], a[:, 4], elevator_rate_max)
+    phi = a[:, 4] if elev == "phi" else _servo(a[:, 0], a[:, 4], glider.elevator_rate_max)
     return Trajectory(str(path), a[:, 0], a[:, 1], a[:, 2], a[:, 3], phi)
 
 
-def _check_magnitudes(path, where: str, vals: dict[str, float]) -> None:
-    for c, v in vals.items():
-        limit = MAX_POSITION_M if c in ("x", "z") else MAX_ANGLE_RAD if c != "t" else None
-        if limit is not None and abs(v) > limit:
-            unit = "m" if c in ("x", "z") else "rad"
+def _check_magnitudes(path, where: str, vals: dict[str, float], glider: GliderParams) -> None:
+    for c in ("x", "z"):
+        if abs(vals[c]) > MAX_POSITION_M:
             raise FlightDataError(
-                f"{path}: {where}, column {c!r}: {v:g} is beyond ±{limit:g} {unit}"
+                f"{path}: {where}, column {c!r}: {vals[c]:g} is beyond ±{MAX_POSITION_M:g} m"
+            )
+    if abs(vals["theta"]) > MAX_PITCH_RAD:
+        raise FlightDataError(
+            f"{path}: {where}, column 'theta': {vals['theta']:g} is beyond ±2π rad (is it in "
+            "degrees? it must be radians)"
+        )
+    for c in ("phi", "elevator_cmd"):
+        lo, hi = glider.elevator_min - ELEVATOR_SLACK_RAD, glider.elevator_max + ELEVATOR_SLACK_RAD
+        if c in vals and not lo <= vals[c] <= hi:
+            raise FlightDataError(
+                f"{path}: {where}, column {c!r}: {vals[c]:g} is outside the elevator's range "
+                f"[{glider.elevator_min:g}, {glider.elevator_max:g}] rad (is it in degrees, or "
+                "is the mission's glider another one?)"
             )
 
 
