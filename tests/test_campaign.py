@@ -303,6 +303,9 @@ def test_tune_checks_its_output_folder_first(tmp_path):
     assert res.exit_code == 2 and "holds an earlier search (best.yaml)" in res.stderr
     res = CliRunner().invoke(app, ["tune", "-m", m, "--seeds", "2", "--min-seeds", "100"])
     assert res.exit_code == 2 and "--min-seeds 100: at most --seeds (2)" in res.stderr
+    grid = ["--grid", "planner.noise_std=[2, 3]", "--grid", "planner.temperature=[0.05]"]
+    res = CliRunner().invoke(app, ["tune", "-m", m, *grid, "--samples", "3"])
+    assert res.exit_code == 2 and "--samples 3: the grid has 2 points" in res.stderr
 
 
 def test_vpm_tune_writes_the_best_mission_and_the_table(tmp_path):

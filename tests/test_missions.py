@@ -48,7 +48,15 @@ def test_mission_is_found_in_the_missions_folder_from_elsewhere(tmp_path, monkey
         ({"model": {"bound_vortices": 1}}, "model.bound_vortices:"),
         ({"model": {"merge_rule": "fancy"}}, "model.merge_rule:"),
         ({"model": {"pair_kernel": "quick"}}, "model.pair_kernel:"),
-        ({"simulation": {"initial_state": [0, 0]}}, "simulation.initial_state"),
+        (
+            {"simulation": {"initial_state": [0, 0]}},
+            "simulation.initial_state: needs 7 values, got 2",
+        ),
+        (
+            {"simulation": {"initial_state": [0] * 9}},
+            "simulation.initial_state: needs 7 values, got 9",
+        ),
+        ({"policy": {"fd_eps": [0] * 6}}, "policy.fd_eps.0: Input should be greater than 0"),
         ({"planner": {"seed": -1}}, "planner.seed: must be >= 0"),
         ({"controller": {"replan_hz": 1e-9}}, "controller.replan_hz: must be >= 0.1"),
         # pydantic read these as numbers: `mass: yes` flew a 1 kg glider
@@ -64,6 +72,13 @@ def test_bad_values_get_one_line_errors_naming_the_key(data, expected):
         parse_mission(data, "mission x.yaml")
     msg = str(err.value)
     assert expected in msg and "\n" not in msg
+
+
+def test_an_empty_mission_path_is_named_as_such():
+    """Path("") is the current folder: the message read "mission .: cannot read (Is a
+    directory)"."""
+    with pytest.raises(MissionError, match="no file named"):
+        load_mission("")
 
 
 def test_range_is_named():

@@ -1471,6 +1471,9 @@ def tune(
         raise CommandError(str(err)) from None
     if not space:
         raise CommandError("--grid: give at least one section.key=[v1, v2, ...]")
+    size = math.prod(len(v) for v in space.values())
+    if samples is not None and samples > size:  # it would fly the whole grid, unasked
+        raise CommandError(f"--samples {samples}: the grid has {size} points")
     m = load(mission, {})
     if m.backend != "sim":
         raise CommandError("vpm tune flies SITL: the mission needs backend: sim")

@@ -280,7 +280,15 @@ class PolicySection(_Strict):
     state_weights: Weights7 = _POLICY.state_weights  # diag Q_c
     final_weights: Weights7 = _POLICY.final_weights  # diag Q_f,c
     input_weight: Annotated[float, Field(gt=0)] = _POLICY.input_weight  # R_c
-    fd_eps: tuple[float, float, float, float, float, float] = _POLICY.fd_eps
+    # central-difference steps for θ, φ, ẋ, ż, θ̇ and u: each > 0 (0 divides by zero)
+    fd_eps: tuple[
+        Annotated[float, Field(gt=0, le=1)],
+        Annotated[float, Field(gt=0, le=1)],
+        Annotated[float, Field(gt=0, le=1)],
+        Annotated[float, Field(gt=0, le=1)],
+        Annotated[float, Field(gt=0, le=1)],
+        Annotated[float, Field(gt=0, le=1)],
+    ] = _POLICY.fd_eps
 
     def settings(self, samples: int | None = None) -> PolicySettings:
         """The synthesis settings; `samples` overrides K (the in-flight replans')."""
@@ -561,11 +569,30 @@ def _allowed_range(loc: tuple) -> list[str]:
     ]
 
 
+def _tuple_length(loc: tuple) -> int | None:
+    """How many values the fixed-length tuple field at `loc` takes (None: not one)."""
+    model: type[BaseModel] | None = Mission
+    ann = None
+    for part in loc:
+        if model is None or not isinstance(part, str) or part not in model.model_fields:
+            return None
+        ann = model.model_fields[part].annotation
+        model = ann if isinstance(ann, type) and issubclass(ann, BaseModel) else None
+    args = get_args(ann) if get_origin(ann) is tuple else ()
+    return len(args) if args and Ellipsis not in args else None
+
+
 def _one_line(err: ValidationError) -> str:
     e = err.errors()[0]
     where = _location(e["loc"])
     if e["type"] == "extra_forbidden":
         return f"{where}: unknown key"
+    # a list of the wrong length: pydantic names the first missing index, or the item count
+    loc = e["loc"][:-1] if e["type"] == "missing" and e["loc"] else e["loc"]
+    if e["type"] in ("missing", "too_long") and isinstance(e.get("input"), list | tuple):
+        n = _tuple_length(loc)
+        if n is not None:
+            return f"{_location(loc)}: needs {n} values, got {len(e['input'])}"
     msg = e["msg"].removeprefix("Value error, ")
     bounds = _allowed_range(e["loc"])
     if bounds and any(k in e.get("ctx", {}) for k in _BOUNDS):
@@ -728,6 +755,8 @@ def load_yaml(text: str) -> object:
 
 def load_mission(path: str | Path) -> Mission:
     """Read and validate a mission YAML file."""
+    if not str(path).strip():  # Path("") is the current folder
+        raise MissionError("mission: no file named (an empty path)")
     try:
         p = resolve_path(path)
     except (OSError, ValueError) as err:  # a name too long, a NUL byte
