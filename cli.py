@@ -45,7 +45,7 @@ class _OneLineErrors(typer.core.TyperGroup):
         except _click.exceptions.ClickException as err:
             err.show()
             sys.exit(err.exit_code)
-        except _click.exceptions.Abort:
+        except typer.Abort:  # EOF at a prompt (typer 0.29's click copy has no Abort of its own)
             _click.echo("error: aborted", err=True)
             sys.exit(1)
         sys.exit(rv if isinstance(rv, int) else 0)

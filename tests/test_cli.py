@@ -1,6 +1,8 @@
 """`vpm simulate` end to end: exit codes, the .rrd it writes, and user errors."""
 
+import io
 import json
+import zipfile
 
 import numpy as np
 import pytest
@@ -8,6 +10,7 @@ from rerun.chunk import RrdReader
 from typer.testing import CliRunner
 
 from cli import app
+from vpm_taichi import commands
 
 runner = CliRunner()
 
@@ -139,6 +142,28 @@ def test_log_path_that_is_a_folder_is_one_line(tmp_path):
     assert "--log" in _one_line_error(res) and "is a folder" in res.stderr
 
 
+def test_an_abort_in_a_command_is_one_line(monkeypatch):
+    """typer turns EOF (at a prompt, a closed stdin) into its Abort; the handler named an
+    Abort that typer 0.29's click copy does not have, so any exception click did not
+    handle became an AttributeError traceback."""
+
+    def aborting(*args, **kwargs):
+        raise EOFError
+
+    monkeypatch.setattr(commands, "validate_theory", aborting)
+    res = runner.invoke(app, ["validate", "theory"])
+    assert res.exit_code == 1 and res.stderr.strip() == "error: aborted"
+
+
+def test_an_unexpected_exception_keeps_its_own_traceback(monkeypatch):
+    def failing(*args, **kwargs):
+        raise ZeroDivisionError("a bug")
+
+    monkeypatch.setattr(commands, "validate_theory", failing)
+    res = runner.invoke(app, ["validate", "theory"])
+    assert isinstance(res.exception, ZeroDivisionError)
+
+
 def test_truncated_plan_file_is_one_line(tmp_path):
     from vpm_taichi.perching import Plan
 
@@ -150,6 +175,20 @@ def test_truncated_plan_file_is_one_line(tmp_path):
     res = runner.invoke(app, ["simulate", "--plan", str(cut), "--out", str(tmp_path / "x.rrd")])
     assert "not a readable plan file" in _one_line_error(res)
     assert not (tmp_path / "x.rrd").exists()
+    # a member whose header declares 745 GiB (np.load allocates it before reading)
+    with zipfile.ZipFile(good) as z:
+        members = {n: z.read(n) for n in z.namelist()}
+    header = io.BytesIO()
+    np.lib.format.write_array_header_1_0(
+        header, {"descr": "<f8", "fortran_order": False, "shape": (10**11,)}
+    )
+    members["gains.npy"] = header.getvalue() + bytes(64)
+    huge = tmp_path / "huge.npz"
+    with zipfile.ZipFile(huge, "w") as z:
+        for name, data in members.items():
+            z.writestr(name, data)
+    res = runner.invoke(app, ["simulate", "--plan", str(huge), "--out", str(tmp_path / "x.rrd")])
+    assert "not a readable plan file (an array's header declares" in _one_line_error(res)
     text = tmp_path / "notes.txt"
     text.write_text("not a plan\n")
     res = runner.invoke(app, ["fly", "--fast", "--plan", str(text), "--out", str(tmp_path / "o")])

@@ -89,8 +89,11 @@ def load_plan(path: Path):
         AttributeError,
         EOFError,
         zipfile.BadZipFile,
+        MemoryError,  # an array header declaring more than the machine holds
     ) as err:
         why = str(err)[:80] or type(err).__name__
+        if isinstance(err, MemoryError):
+            why = "an array's header declares more than this machine's memory"
         raise CommandError(f"--plan {path}: not a readable plan file ({why})") from None
     why = _plan_defect(plan)
     if why is not None:
