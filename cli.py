@@ -115,6 +115,8 @@ def _call(command: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
         fail(err.message, err.code)
     except ArchUnavailable as err:
         fail(str(err), 2)
+    except KeyboardInterrupt:  # typer would exit 130 without a word
+        fail("interrupted (Ctrl-C)", 130)
 
 
 def _finite_json(value: object) -> object:

@@ -154,6 +154,13 @@ def test_an_abort_in_a_command_is_one_line(monkeypatch):
     res = runner.invoke(app, ["validate", "theory"])
     assert res.exit_code == 1 and res.stderr.strip() == "error: aborted"
 
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(commands, "validate_theory", interrupted)
+    res = runner.invoke(app, ["validate", "theory"])  # typer's own exit 130 says nothing
+    assert res.exit_code == 130 and res.stderr.strip() == "error: interrupted (Ctrl-C)"
+
 
 def test_an_unexpected_exception_keeps_its_own_traceback(monkeypatch):
     def failing(*args, **kwargs):
