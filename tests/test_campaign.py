@@ -5,6 +5,7 @@ how to install it. Small flights (40 steps, few samples) so that the file stays 
 import json
 import math
 import os
+import subprocess
 import sys
 
 import numpy as np
@@ -120,6 +121,20 @@ def test_more_workers_than_the_cluster_has_cpus_are_not_waited_for(ray_session):
         assert pool.workers == 2
         got = campaign.ordered(pool, _pid, None, list(range(6)))
     assert [i for i, _ in got] == list(range(6)) and len({p for _, p in got}) == 2
+
+
+def test_a_local_ray_gets_no_more_workers_than_the_machine_has_cpus():
+    """A fresh local Ray (a process of its own: the suite's session is already up) asked for
+    4096 workers starts one per CPU."""
+    code = (
+        "import os; from vpm_taichi import campaign\n"
+        "with campaign.RayPool(4096) as pool: print(pool.workers, os.cpu_count())"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True
+    )
+    workers, cpus = out.stdout.split()[-2:]
+    assert workers == cpus
 
 
 def _always_die(context: None, item: int) -> int:

@@ -30,6 +30,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import os
 import signal
 import threading
 from collections import deque
@@ -138,8 +139,10 @@ class RayPool:
             on_term = signal.getsignal(signal.SIGTERM)
             try:
                 if address is None:
+                    # One process (its own Taichi) per worker: more than the machine's CPUs
+                    # would only share them (4096 asked had started 4096 processes).
                     ray.init(
-                        num_cpus=workers,
+                        num_cpus=min(workers, os.cpu_count() or 1) if workers else None,
                         include_dashboard=False,
                         log_to_driver=False,
                         object_store_memory=OBJECT_STORE_BYTES,
