@@ -18,6 +18,8 @@ from .glider import NX, PHI, THETA, THETADOT, XDOT, ZDOT, GliderParams, X, Z
 from .model import lesp_critical
 from .rollout import BatchState, RolloutResult, Simulator, free_slots
 from .rollout_kernels import (
+    COMPACT_PER_STEP,
+    COMPACT_REACH,
     MAX_ENCOUNTER,
     MAX_SUBSTEPS,
     PAIR_AGE,
@@ -237,9 +239,12 @@ def encounter_substeps(sim: Simulator, state: BatchState) -> np.ndarray:
     return n_sub.astype(int)
 
 
-def _step(sim: Simulator, state: BatchState, h: float, decay, lesp: float, wake_limit: int) -> dict:
+def _step(
+    sim: Simulator, state: BatchState, h: float, decay, lesp: float, wake_limit, compact=None
+) -> dict:
     """One model step of length h of every instance in `state` (in place, without the glider
-    step): the loads and the circulation outputs. Merges the wake down to `wake_limit`."""
+    step): the loads and the circulation outputs. Merges the wake down to `wake_limit` (per
+    instance), then where `compact` (B,) is set compacts it (`compact_wake`)."""
     gp, vpm, lay = sim.glider_params, sim.vpm, sim.layout
     n = state.batch
     nb, n_pairs = vpm.bound_vortices, state.disturbance_active.shape[1]
@@ -416,10 +421,51 @@ def _step(sim: Simulator, state: BatchState, h: float, decay, lesp: float, wake_
             vort[m, :3, w0 + 1 : -1] = vort[m, :3, w0 + 2 :]
             vort[m, 2, w0 + nw[m] - 1] = 0.0
             nw[m] -= 1
+        for i in np.flatnonzero(compact) if compact is not None else ():
+            target = max(vpm.max_wake, int(nw[i]) - COMPACT_PER_STEP)
+            nw[i] = compact_wake(vort[i], w0, int(nw[i]), target, r_ref[i], vpm.merge_rule)
     else:
         f_w = flat_plate_force(th, v_ref, gp.wing_area, gp.air_density)
     out.update(force=f_w, moment=m_w, alpha=alpha, shed=shed)
     return out
+
+
+def compact_wake(vort: np.ndarray, w0: int, nw: int, limit: int, r_ref, rule: str) -> int:
+    """`rollout_kernels.compact_wake` for one instance's vortices (4, P), in place: while
+    over `limit`, merge the same-sign pair at most COMPACT_REACH slots apart of least
+    Spalart cost |Γ_jΓ_k| / |Γ_j + Γ_k| · d² / r³. Returns N_w."""
+    while nw > limit:
+        best, pick = 0.0, None
+        last = w0 + nw - 1
+        for j in range(w0, last):
+            gj = vort[2, j]
+            for k in range(j + 1, min(j + COMPACT_REACH, last) + 1):
+                gk = vort[2, k]
+                if gj * gk < 0.0:
+                    continue
+                a0 = _merge_weight(gj, gk, rule)
+                d = vort[:2, j] - vort[:2, k]
+                c = vort[:2, k] + a0 * d - r_ref
+                r2 = c[0] * c[0] + c[1] * c[1]
+                den = max(abs(gj + gk) * r2 * np.sqrt(r2), 1e-30)
+                cost = abs(gj * gk) * (d[0] * d[0] + d[1] * d[1]) / den
+                if pick is None or cost < best:
+                    best, pick = cost, (j, k)
+        if pick is None:
+            break
+        j, k = pick
+        a0 = _merge_weight(vort[2, j], vort[2, k], rule)
+        vort[:2, j] = a0 * vort[:2, j] + (1 - a0) * vort[:2, k]
+        vort[2, j] += vort[2, k]
+        vort[:3, k:last] = vort[:3, k + 1 : last + 1]
+        vort[2, last] = 0.0
+        nw -= 1
+    return nw
+
+
+def _merge_weight(g0: float, g1: float, rule: str) -> float:
+    wsum = abs(g0) + abs(g1)
+    return abs(g0) / wsum if rule == "weighted" and wsum > 0 else 0.5
 
 
 def rollout(
@@ -481,8 +527,12 @@ def rollout(
                 if kinematics is not None:
                     for i, rate in ((X, XDOT), (Z, ZDOT), (THETA, THETADOT)):
                         sub.glider[:, i] = g_start[:, i] + j * h * g_start[:, rate]
-                limit = vpm.max_wake + (vpm.encounter_reserve if k > 1 else 0)
-                o = _step(sim, sub, h, decay, lesp, limit)
+                limit = np.full(len(idx), vpm.max_wake + (vpm.encounter_reserve if k > 1 else 0))
+                compact = None
+                if k == 1:  # after an encounter: back to N_w,max by `compact_wake`
+                    compact = sub.wake_count > vpm.max_wake
+                    limit = np.where(compact, sub.wake_count, limit)
+                o = _step(sim, sub, h, decay, lesp, limit, compact)
                 acc["force"] = acc["force"] + o["force"]
                 acc["moment"] = acc["moment"] + o["moment"]
                 if j == 0:

@@ -87,6 +87,11 @@ INV_2PI = 1.0 / (2.0 * math.pi)
 #: nearest disturbance vortex; at most this many sub-steps.
 SUBSTEP_FRACTION = 0.2
 MAX_SUBSTEPS = 64
+#: After an encounter the wake merges back to N_w,max by at most this many merges a step
+#: (`compact_wake`), among vortices at most COMPACT_REACH slots apart in age (a sub-step sheds
+#: an LEV and a TEV, so the same edge's previous vortex is one or two slots older).
+COMPACT_PER_STEP = 16
+COMPACT_REACH = 3
 #: At most this many sub-steps of the whole step during a ring's encounter with the wing.
 MAX_ENCOUNTER = 32
 #: Columns of the per-pair state `pairs` (B, D, 6); the age runs on after a pair is removed.
@@ -602,6 +607,17 @@ def convect(b, vort: ti.template(), s_vel: ti.template(), wake0, n_free, live_pa
 
 
 @ti.func
+def merge_weight(g0, g1, weighted: ti.template()):
+    """The first vortex's share of the merged position: |Γ|-weighted, or the paper's mean."""
+    a0 = 0.5
+    if ti.static(weighted):
+        wsum = ti.abs(g0) + ti.abs(g1)
+        if wsum > 0:
+            a0 = ti.abs(g0) / wsum
+    return a0
+
+
+@ti.func
 def merge_oldest(b, vort: ti.template(), wake0, nw, wake_limit, weighted: ti.template()):
     """Stage merge: the two oldest wake vortices while over the limit; returns N_w."""
     # Merge the two oldest wake vortices while over N_w,max (the oldest
@@ -610,16 +626,58 @@ def merge_oldest(b, vort: ti.template(), wake0, nw, wake_limit, weighted: ti.tem
         j0 = wake0
         g0 = vort[b, 2, j0]
         g1 = vort[b, 2, j0 + 1]
-        a0 = 0.5
-        if ti.static(weighted):
-            wsum = ti.abs(g0) + ti.abs(g1)
-            if wsum > 0:
-                a0 = ti.abs(g0) / wsum
+        a0 = merge_weight(g0, g1, weighted)
         vort[b, 0, j0] = a0 * vort[b, 0, j0] + (1.0 - a0) * vort[b, 0, j0 + 1]
         vort[b, 1, j0] = a0 * vort[b, 1, j0] + (1.0 - a0) * vort[b, 1, j0 + 1]
         vort[b, 2, j0] = g0 + g1
         last = wake0 + nw - 1
         for j in range(j0 + 1, last):
+            vort[b, 0, j] = vort[b, 0, j + 1]
+            vort[b, 1, j] = vort[b, 1, j + 1]
+            vort[b, 2, j] = vort[b, 2, j + 1]
+        vort[b, 2, last] = 0.0
+        nw -= 1
+    return nw
+
+
+@ti.func
+def compact_wake(b, vort: ti.template(), wake0, nw, wake_limit, r_ref, weighted: ti.template()):
+    """Stage merge, after an encounter: while over the limit, merge the pair that changes the
+    flow at the wing least. Candidates are same-sign vortices at most `COMPACT_REACH` slots
+    apart in age; the cost is Spalart's (1988), |Γ_jΓ_k| / |Γ_j + Γ_k| · d_jk² / r³, the
+    quadrupole the merge leaves at distance r (the merged centroid to x_w). Returns N_w."""
+    while nw > wake_limit:
+        best = 0.0
+        bj = -1
+        bk = -1
+        last = wake0 + nw - 1
+        for j in range(wake0, last):
+            gj = vort[b, 2, j]
+            for dk in ti.static(range(1, COMPACT_REACH + 1)):
+                k = j + dk
+                if k <= last and gj * vort[b, 2, k] >= 0.0:
+                    gk = vort[b, 2, k]
+                    a0 = merge_weight(gj, gk, weighted)
+                    dx = vort[b, 0, j] - vort[b, 0, k]
+                    dz = vort[b, 1, j] - vort[b, 1, k]
+                    cx = vort[b, 0, k] + a0 * dx - r_ref[0]
+                    cz = vort[b, 1, k] + a0 * dz - r_ref[1]
+                    r2 = cx * cx + cz * cz
+                    den = ti.max(ti.abs(gj + gk) * r2 * ti.sqrt(r2), 1e-30)
+                    cost = ti.abs(gj * gk) * (dx * dx + dz * dz) / den
+                    if bj < 0 or cost < best:
+                        best = cost
+                        bj = j
+                        bk = k
+        if bj < 0:
+            break
+        gj = vort[b, 2, bj]
+        gk = vort[b, 2, bk]
+        a0 = merge_weight(gj, gk, weighted)
+        vort[b, 0, bj] = a0 * vort[b, 0, bj] + (1.0 - a0) * vort[b, 0, bk]
+        vort[b, 1, bj] = a0 * vort[b, 1, bj] + (1.0 - a0) * vort[b, 1, bk]
+        vort[b, 2, bj] = gj + gk
+        for j in range(bk, last):
             vort[b, 0, j] = vort[b, 0, j + 1]
             vort[b, 1, j] = vort[b, 1, j + 1]
             vort[b, 2, j] = vort[b, 2, j + 1]
@@ -819,8 +877,12 @@ def _build(fp, pair_kernel):
                     # Sub-steps shed n_sub times as many vortices: merging them into the oldest
                     # at N_w,max would spend the wake's time span on the encounter itself.
                     wake_limit = p.max_wake
+                    compact = 0
                     if n_sub > 1:
                         wake_limit += p.encounter_reserve
+                    elif nw > wake_limit:  # after an encounter: see `compact_wake`
+                        wake_limit = nw
+                        compact = 1
                     decay = p.decay_factor
                     if n_sub > 1:
                         decay = ti.exp(-p.decay_rate * h)
@@ -923,6 +985,9 @@ def _build(fp, pair_kernel):
                             live_pairs = cut_pairs(b, vort, s_vel, dact, pairs, r_le, e_t, n, h, p)
                             convect(b, vort, s_vel, wake0, n_free, live_pairs, h)
                             nw = merge_oldest(b, vort, wake0, nw, wake_limit, weighted_merge)
+                            if compact != 0:
+                                target = ti.max(p.max_wake, nw - COMPACT_PER_STEP)
+                                nw = compact_wake(b, vort, wake0, nw, target, r_ref, weighted_merge)
                         else:
                             f_w = flat_plate_force(g[THETA], v_ref, p.wing_area, p.air_density)
                         f_sum += f_w
