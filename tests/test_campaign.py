@@ -126,6 +126,7 @@ def test_more_workers_than_the_cluster_has_cpus_are_not_waited_for(ray_session):
 def test_a_local_ray_gets_no_more_workers_than_the_machine_has_cpus():
     """A fresh local Ray (a process of its own: the suite's session is already up) asked for
     4096 workers starts one per CPU."""
+    pytest.importorskip("ray")
     code = (
         "import os; from vpm_taichi import campaign\n"
         "with campaign.RayPool(4096) as pool: print(pool.workers, os.cpu_count())"

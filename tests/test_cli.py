@@ -257,6 +257,7 @@ def test_a_plan_file_unfit_to_fly_is_refused_before_launch(tmp_path, defect, mes
         (["fly", "--characterize", "--threads", "2"], "--threads does not apply to it"),
         (["plan", "--sweep-range", "0,1e6"], "within [0, 30] m/s"),  # a sweep of NaN costs
         (["fly", "--characterize", "--out", "o"], "--out does not apply to it"),
+        (["fly", "--characterize", "--trials", "2"], "--trials 2: a characterization fires at"),
     ],
 )
 def test_an_option_that_would_be_ignored_is_refused(tmp_path, monkeypatch, args, message):

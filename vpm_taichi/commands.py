@@ -995,10 +995,19 @@ class RingCharacterization:
         return self.record
 
 
+#: The fewest shots a characterization fires: its spread needs several.
+MIN_SHOTS = 5
+
+
 def characterize(
     mission: str = "perch.yaml", *, trials: int = 1, seed: int = 0, fast: bool = False
 ) -> RingCharacterization:
-    """Fire the mission's ring in SITL (at least 5 shots) and locate it at the trigger."""
+    """Fire the mission's ring in SITL (`trials` shots, at least 5; the default 1 is 5) and
+    locate it at the trigger."""
+    if 1 < trials < MIN_SHOTS:  # raised to 5 without a word before
+        raise CommandError(
+            f"--trials {trials}: a characterization fires at least {MIN_SHOTS} shots"
+        )
     m = load(mission, {})
     from . import runtime
 
@@ -1010,7 +1019,7 @@ def characterize(
             m.world_setup(),
             m.controller.trigger_threshold_pa,
             m.controller.trigger_baseline_tau_s,
-            shots=max(trials, 5),
+            shots=max(trials, MIN_SHOTS),
             seed=seed,
         )
     except ValueError as err:

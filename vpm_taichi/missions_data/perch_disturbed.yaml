@@ -22,7 +22,7 @@ disturbance:
   separation: 0.28          # m, cannon cutout diameter
   core_radius: 0.021        # m, a = 0.15 R (rings from cannons: a/R ≈ 0.1-0.2)
   ring_model: kelvin_ring   # paper_pair (Γ from the speed) | kelvin_ring (a real ring's Γ, translation imposed)
-  cut: fade                 # cut by the wing: fade over d/U | instant (paper) | none
+  cut: fade                 # cut by the wing: fade over d/U | instant (paper)
   center: [7.27, -0.38]     # m, pair centre when fired; it meets the glider near x = 2.77 m, t = 0.45 s
   direction_deg: 180.0      # travel direction (back along the approach, head on)
   inject_time: -0.15        # s after launch: fired 0.15 s before the glider leaves (SITL adds jitter)
