@@ -275,8 +275,9 @@ def test_an_output_folder_under_a_file_is_refused_before_validating(tmp_path):
     assert "is a file; give a folder" in _one_line_error(res)
 
 
-def test_a_gpu_arch_that_does_not_start_is_refused():
-    """Taichi falls back to the CPU with a warning: a bench labelled cuda ran on the CPU."""
+def test_a_gpu_arch_that_does_not_start_is_refused(capfd):
+    """Taichi falls back to the CPU with a warning: a bench labelled cuda ran on the CPU. Its
+    own warnings (written by its C++ logger, under our one line) are kept quiet."""
     import taichi as ti
 
     from vpm_taichi import runtime
@@ -285,6 +286,7 @@ def test_a_gpu_arch_that_does_not_start_is_refused():
         runtime.init("cuda", "f64")
     except runtime.ArchUnavailable as err:
         assert str(err) == "--arch cuda: Taichi cannot start it on this machine"
+        assert "[W " not in capfd.readouterr().err
     else:
         assert ti.lang.impl.current_cfg().arch == ti.cuda  # a machine with a GPU
     runtime.init("cpu", "f64")

@@ -32,12 +32,15 @@ def init(
     kwargs: dict = {
         "default_fp": ti.f64 if precision == "f64" else ti.f32,
         "offline_cache": offline_cache,
-        "log_level": ti.WARN,
+        # A GPU Taichi cannot start warns twice (library not found, falling back) before
+        # the one line below says so: quiet while it is tried.
+        "log_level": ti.WARN if arch == "cpu" else ti.ERROR,
     }
     if threads is not None:
         kwargs["cpu_max_num_threads"] = threads
     with contextlib.redirect_stdout(sys.stderr):  # Taichi prints its arch banner
         ti.init(arch=_ARCHS[arch], **kwargs)
+    ti.set_logging_level(ti.WARN)
     if arch in ("cuda", "vulkan") and ti.lang.impl.current_cfg().arch != _ARCHS[arch]:
         raise ArchUnavailable(f"--arch {arch}: Taichi cannot start it on this machine")
 
