@@ -367,3 +367,33 @@ def test_ring_impulse_on_a_prescribed_plate_converges_in_dt(model, core):
     if model == "paper_pair":
         whole = mean_impulse(0.01, replace(vpm, encounter_step_chords=100.0))
         assert whole < 0.5 * ref
+
+
+def test_the_wake_after_an_encounter_is_merged_back_without_a_lift_dip():
+    """The Kelvin ring passing a prescribed plate (7 m/s, 10°) at Δt = 10 ms: the sub-steps
+    fill the wake to ~300 vortices, merged back to N_w,max = 60 after it. Against the same
+    rollout with a wake never merged (N_w,max 3000), the lift stays within 3% every step and
+    its impulse within 0.02 N s. Folding the excess into the oldest vortex at once (the rule
+    before `compact_wake`) lost 19% of the lift for a step and 0.062 N s."""
+    from dataclasses import replace
+
+    from vpm_taichi.scenarios import impulsive_start
+    from vpm_taichi.validation import CONVERGENCE_RING
+
+    dt, speed, k0 = 0.01, 7.0, 5
+    t_hit = 0.05 + 2.5 / CONVERGENCE_RING.speed
+    ring = replace(CONVERGENCE_RING, core_radius=0.021, model="kelvin_ring")
+    ring = ring.at((speed * t_hit - 0.25 * GLIDER.chord, -2.5))
+    kin = impulsive_start(speed, math.radians(10.0), 100, dt)
+    lift, count = {}, {}
+    for wake in (60, 3000):
+        sim = Simulator(GLIDER, VPMParams(max_wake=wake), dt)
+        state = sim.initial_state(kin[:1])
+        first = sim.rollout(state, kinematics=kin[:k0], record_wake=True)
+        sim.inject(state, ring)
+        rest = sim.rollout(state, kinematics=kin[k0:], record_wake=True)
+        lift[wake] = np.concatenate([first.force[0, :, 1], rest.force[0, :, 1]])
+        count[wake] = np.concatenate([first.wake.count[0], rest.wake.count[0]])
+    assert count[60].max() > 250 and count[60][-1] == 60  # filled, then merged back
+    assert (np.abs(lift[60] - lift[3000]) < 0.03 * np.abs(lift[3000])).all()
+    assert abs((lift[60] - lift[3000]).sum() * dt) < 0.02

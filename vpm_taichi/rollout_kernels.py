@@ -20,8 +20,9 @@ vortices (`shed_positions`) → no-through-flow + Kelvin solve (`solve`) → she
 wake → unsteady-Bernoulli loads (`bernoulli_loads`) → velocities of all free vortices (free +
 bound + drift, `vortex_velocities`) → cut and fade disturbance pairs that cross the chord
 (`cut_pairs`) → convect (Euler; sub-stepped near a disturbance vortex, `convect`) → merge
-the two oldest wake vortices (`merge_oldest`) → glider step (`glider.glider_step`). Each is
-called once: a second inlined copy of a stage slows the whole step.
+the two oldest wake vortices (`merge_oldest`; after an encounter, `compact_wake`) → glider
+step (`glider.glider_step`). Each is called once: a second inlined copy of a stage slows the
+whole step.
 
 Shed positions (`convective_shed`): the vortex shed in a step stands for the sheet that left
 the edge during it, as long as the flow's travel past the edge, Δt·ṽ_edge (ṽ = free-vortex
@@ -36,7 +37,9 @@ A ring meeting the wing takes the whole step in sub-steps (`encounter_substeps`)
 ring vortex is within `encounter_reach` of the chord (plus its core and a step's closing), and
 after a cut until the ring has faded and the wing has flown `encounter_wake` further, as many
 as keep the closing (or the wing's travel past its near wake) under `encounter_step`. Each
-sub-step sheds, so the wake may then hold `encounter_reserve` vortices over N_w,max. Every part
+sub-step sheds, so the wake may then hold `encounter_reserve` vortices over N_w,max; after it
+`compact_wake` merges it back, a few least-cost merges a step (folding the reserve into the
+oldest vortex at once kept only the last chord of wake resolved: a 19% lift dip). Every part
 depends on physical distance and time, not on Δt: README "the ring's impulse" has the
 measurements that made each necessary.
 
