@@ -344,8 +344,8 @@ def test_lev_sheds_once_the_le_suction_passes_that_of_the_steady_plate_at_alpha_
 def test_ring_impulse_on_a_prescribed_plate_converges_in_dt(model, core):
     """A ring meeting a prescribed plate near mid-chord, z impulse as the mean over 9 aims
     within ±2 cm (a single encounter is ill-conditioned). At 10 and 5 ms it is within 20% of
-    2.5 ms (measured at 10 / 5 / 2.5 ms: pair 1.41 / 1.44 / 1.36 N s, Kelvin ring 0.42 /
-    0.42 / 0.42).
+    2.5 ms (measured at 10 / 5 / 2.5 ms: pair 1.44 / 1.46 / 1.45 N s, Kelvin ring 0.45 /
+    0.44 / 0.44).
     Before the encounter was converged (the window from mid-chord, 0.15 c a sub-step, none
     after the cut, merging into the oldest at N_w,max) the pair gave 1.04 / 1.17 / 1.45 and
     the Kelvin ring 0.16 / 0.22 / 0.26, growing as Δt shrank. Taken whole, the 10 ms step
