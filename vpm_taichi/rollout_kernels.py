@@ -622,25 +622,29 @@ def merge_weight(g0, g1, weighted: ti.template()):
 
 @ti.func
 def merge_oldest(b, vort: ti.template(), wake0, nw, wake_limit, weighted: ti.template()):
-    """Stage merge: the two oldest wake vortices while over the limit; returns N_w."""
-    # Merge the two oldest wake vortices while over N_w,max (the oldest
-    # slot accumulates); the vacated last slot gets Γ = 0.
+    """Stage merge: the two oldest wake vortices while over the limit (the oldest slot
+    accumulates); returns N_w."""
     while nw > wake_limit:
-        j0 = wake0
-        g0 = vort[b, 2, j0]
-        g1 = vort[b, 2, j0 + 1]
-        a0 = merge_weight(g0, g1, weighted)
-        vort[b, 0, j0] = a0 * vort[b, 0, j0] + (1.0 - a0) * vort[b, 0, j0 + 1]
-        vort[b, 1, j0] = a0 * vort[b, 1, j0] + (1.0 - a0) * vort[b, 1, j0 + 1]
-        vort[b, 2, j0] = g0 + g1
-        last = wake0 + nw - 1
-        for j in range(j0 + 1, last):
-            vort[b, 0, j] = vort[b, 0, j + 1]
-            vort[b, 1, j] = vort[b, 1, j + 1]
-            vort[b, 2, j] = vort[b, 2, j + 1]
-        vort[b, 2, last] = 0.0
+        merge_pair(b, vort, wake0, wake0 + 1, wake0 + nw - 1, weighted)
         nw -= 1
     return nw
+
+
+@ti.func
+def merge_pair(b, vort: ti.template(), j, k, last, weighted: ti.template()):
+    """Merge slot k into slot j < k (Γ_j + Γ_k at their `merge_weight` centroid) and shift
+    slots k+1..last down one; the vacated last slot gets Γ = 0."""
+    gj = vort[b, 2, j]
+    gk = vort[b, 2, k]
+    a0 = merge_weight(gj, gk, weighted)
+    vort[b, 0, j] = a0 * vort[b, 0, j] + (1.0 - a0) * vort[b, 0, k]
+    vort[b, 1, j] = a0 * vort[b, 1, j] + (1.0 - a0) * vort[b, 1, k]
+    vort[b, 2, j] = gj + gk
+    for i in range(k, last):
+        vort[b, 0, i] = vort[b, 0, i + 1]
+        vort[b, 1, i] = vort[b, 1, i + 1]
+        vort[b, 2, i] = vort[b, 2, i + 1]
+    vort[b, 2, last] = 0.0
 
 
 @ti.func
@@ -674,17 +678,7 @@ def compact_wake(b, vort: ti.template(), wake0, nw, wake_limit, r_ref, weighted:
                         bk = k
         if bj < 0:
             break
-        gj = vort[b, 2, bj]
-        gk = vort[b, 2, bk]
-        a0 = merge_weight(gj, gk, weighted)
-        vort[b, 0, bj] = a0 * vort[b, 0, bj] + (1.0 - a0) * vort[b, 0, bk]
-        vort[b, 1, bj] = a0 * vort[b, 1, bj] + (1.0 - a0) * vort[b, 1, bk]
-        vort[b, 2, bj] = gj + gk
-        for j in range(bk, last):
-            vort[b, 0, j] = vort[b, 0, j + 1]
-            vort[b, 1, j] = vort[b, 1, j + 1]
-            vort[b, 2, j] = vort[b, 2, j + 1]
-        vort[b, 2, last] = 0.0
+        merge_pair(b, vort, bj, bk, last, weighted)
         nw -= 1
     return nw
 
