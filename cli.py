@@ -112,6 +112,11 @@ def _call(command: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
     try:
         return command(*args, **kwargs)
     except CommandError as err:
+        if err.stuck_reader:  # the mocap SDK's thread would abort the interpreter at exit
+            typer.echo(f"error: {err.message}", err=True)
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(err.code)
         fail(err.message, err.code)
     except ArchUnavailable as err:
         fail(str(err), 2)

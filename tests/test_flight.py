@@ -160,6 +160,40 @@ def test_missing_serial_port_is_one_line_and_exit_1_before_planning(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+def test_a_refusal_before_launch_leaves_no_hardware_open(tmp_path, monkeypatch):
+    """The planner's memory refusal comes before the hardware is touched (the missing port
+    is not what is named); a refusal after it connected (a diverging pre-launch plan) puts
+    the relay to neutral and closes the mocap, or the SDK's thread aborted the exit (134)."""
+    mission = _hardware_mission(tmp_path, "/dev/ttyNOPE")
+    big = "samples: 65536, horizon_steps: 2000, offline_iterations: 1000"  # ~1 TB
+    mission.write_text(mission.read_text().replace("samples: 16, offline_iterations: 1", big))
+    res = CliRunner().invoke(app, ["fly", "-m", str(mission), "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2 and "GiB" in res.stderr and "ttyNOPE" not in res.stderr
+
+    closed = []
+
+    class Part:  # the relay and the mocap client, as connect_hardware returns them
+        def __init__(self, name):
+            self.name = name
+
+        def close(self):
+            closed.append(self.name)
+            return True
+
+    def diverging(m, planner):
+        p = real(m, planner)
+        p.x_nominal[-1] = np.nan
+        return p
+
+    real = flight.offline_plan
+    monkeypatch.setattr(flight, "connect_hardware", lambda m: (Part("relay"), Part("mocap")))
+    monkeypatch.setattr(flight, "offline_plan", diverging)
+    mission = _hardware_mission(tmp_path, "/dev/ttyNOPE")
+    res = CliRunner().invoke(app, ["fly", "-m", str(mission), "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2 and "pre-launch plan is not finite" in res.stderr
+    assert closed == ["relay", "mocap"] and "Traceback" not in res.stderr
+
+
 def test_lock_step_flights_are_refused_on_hardware(tmp_path):
     """--fast replans inside the control loop: on a real glider the relay would go to
     failsafe while a replan ran."""

@@ -55,6 +55,7 @@ class FakeRelay(threading.Thread):
         self.pressures = pressures
         self.decoder = FrameDecoder()
         self.frames = []
+        self.configs = []
         self.stop = threading.Event()
 
     def run(self):
@@ -71,6 +72,7 @@ class FakeRelay(threading.Thread):
                 if r:  # CHANNELS frames; the link's CONFIG after READY is not one
                     got = self.decoder.feed(os.read(self.master, 1024))
                     self.frames += [f for f in got if f.kind == CHANNELS]
+                    self.configs += [f for f in got if f.kind == CONFIG]
         except OSError:
             pass
 
@@ -233,6 +235,49 @@ def test_discard_input_drops_readings_queued_before_arming():
     while not got and time.monotonic() < deadline:
         got = link.pressures()
     assert got == [42.0]
+    link.close()
+    dev.unplug()
+
+
+def test_a_relay_that_restarts_mid_session_is_configured_again_and_ends_the_flight():
+    """A Nano that browns out boots with its own failsafe (1500 µs, [1000, 2000]) and says
+    READY again: unnoticed, the hold after the flight went to 1500 µs instead of the trim."""
+    dev = FakeRelay(pressures=(1.0,))
+    dev.start()
+    cal = ElevatorCalibration(neutral_us=1560)
+    link = RelayLink(RelayConfig(port=dev.path, ready_timeout_s=2.0, calibration=cal))
+    link.open()
+    deadline = time.monotonic() + 2.0
+    while not dev.configs and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert len(dev.configs) == 1
+    assert link.pressures(wait_for=1, timeout=1.0) == [1.0]  # frames alone are no restart
+    os.write(dev.master, b"READY vpm-re")  # the line split across two reads
+    link.poll()
+    os.write(dev.master, b"lay 2\r\n")
+    with pytest.raises(HardwareError, match="relay restarted"):
+        link.poll(wait_for=1, timeout=1.0)
+    deadline = time.monotonic() + 2.0
+    while len(dev.configs) < 2 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert len(dev.configs) == 2 and dev.configs[1].payload == dev.configs[0].payload
+    link.close()
+    dev.unplug()
+
+
+def test_silent_for_counts_from_the_relays_last_frame():
+    dev = FakeRelay(pressures=())
+    dev.start()
+    link = RelayLink(RelayConfig(port=dev.path, ready_timeout_s=2.0))
+    link.open()
+    time.sleep(0.25)
+    link.poll()
+    assert link.silent_for() > 0.2  # nothing since READY
+    os.write(dev.master, encode_pressure(3.0, 0))
+    assert link.pressures(wait_for=1, timeout=1.0) == [3.0]
+    assert link.silent_for() < 0.1
+    link.discard_input()  # arming: what came before no longer counts against it
+    assert link.silent_for() < 0.1
     link.close()
     dev.unplug()
 

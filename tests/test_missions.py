@@ -136,6 +136,9 @@ def test_missing_file(tmp_path):
         ({"simulation": {"initial_state": [0, 0, 0, 5, 7, 0, 0]}}, "φ = 5 rad is outside"),
         ({"simulation": {"elevator_rate_schedule": [[0, -1e8]]}}, "beyond the servo's"),
         ({"simulation": {"elevator_rate_schedule": [[100, -4]]}}, "after the flight ends"),
+        # the relay would clamp full down to 1000 µs, -0.57 rad, the controller's -0.95
+        ({"hardware": {"relay": {"neutral_us": 1300}}}, "glider.elevator_min -0.9473 rad needs"),
+        ({"hardware": {"relay": {"us_per_rad": 600}}}, "needs 932 µs, outside hardware.relay"),
         ({"planner": {"noise_smoothing_steps": 1000}}, "longer than the horizon"),
         ({"controller": {"min_replan_steps": 10000}}, "no replan would ever run"),
         ({"disturbance": {"inject_time": 60}}, "the ring would never be fired"),

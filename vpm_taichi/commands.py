@@ -35,6 +35,8 @@ class CommandError(Exception):
     def __init__(self, message: str, code: int = 2) -> None:
         super().__init__(message)
         self.message, self.code = message, code
+        # a mocap SDK thread is stuck in C++ and would abort the interpreter at exit
+        self.stuck_reader = False
 
 
 def _echo_nothing(line: str) -> None:
@@ -1258,6 +1260,8 @@ def fly(
     pool = _open_pool(workers, ray_address) if distributed else None
     try:
         hw: dict = {}
+        if plan0 is None:  # before the hardware: a refusal then leaves nothing open
+            check_planner_memory(m, m.planner.offline_iterations)
         try:
             if m.backend == "hardware":  # before planning: a missing port costs seconds
                 note("checking the relay and the motion capture ...")
@@ -1266,7 +1270,6 @@ def fly(
                 except HardwareError as err:
                     raise CommandError(f"cannot start the flight: {err}", 1) from None
             if plan0 is None:
-                check_planner_memory(m, m.planner.offline_iterations)
                 note("planning the perch before launch ...")
                 plan0 = flight.offline_plan(m, perching.PerchPlanner(sim, m.perch_settings()))
                 if not plan_is_finite(plan0):
@@ -1274,10 +1277,14 @@ def fly(
                         f"mission {mission}: the pre-launch plan is not finite (its rollouts "
                         "diverge): check the glider and simulation sections"
                     )
-        except (KeyboardInterrupt, flight.FlightInterrupted) as err:
-            for part in hw.values():
-                part.close()
-            raise _interrupted(err, " before launch: nothing was flown") from None
+        except BaseException as err:  # a refused plan too: the relay to neutral, mocap closed
+            closed = [part.close() for part in hw.values()]
+            if isinstance(err, KeyboardInterrupt | flight.FlightInterrupted):
+                err = _interrupted(err, " before launch: nothing was flown")
+            if isinstance(err, CommandError):
+                err.stuck_reader = "mocap" in hw and not closed[-1]
+                raise err from None
+            raise
 
         def record(c: str, i: int, log) -> None:
             path = out_dir / f"{c}-{i:02d}.rrd"

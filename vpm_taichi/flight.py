@@ -354,10 +354,14 @@ class _Flight:
     def run(self, on_armed=None) -> None:
         t0_wall, last_wall = time.perf_counter(), None
         if self.world is None:
-            t0 = _wait_for_launch(self.mocap, self.est, self.cfg, self.link, self.trigger, on_armed)
+            t0, launch, readings = _wait_for_launch(
+                self.mocap, self.est, self.cfg, self.link, self.trigger, on_armed
+            )
             t0_wall = time.perf_counter()  # the loop's pace counts from the launch
             self.est.shift_clock(-t0)  # onto the flight's clock (t = 0 at launch)
             self.trigger.shift_clock(-t0)
+            self.log.pressure += [(t - t0, p) for t, p in readings]
+            self.log.mocap += [(t - t0, *rest) for t, *rest in launch]
             self.link.take_reports()  # the launcher's: failsafe on, as no command was sent
         else:
             t0 = 0.0
@@ -472,6 +476,8 @@ class _Flight:
             self.world_s += time.perf_counter() - w0
             self.next_pressure += 0.01
             sent = 1
+        if world is None:
+            _check_relay(self.link)
         for p in self.link.pressures(wait_for=sent if self.fast else 0):
             log.pressure.append((t, p))
             if self.trigger.update(t, p):
@@ -606,6 +612,20 @@ def _pose(x: float, z: float, th: float) -> str:
     return f"x = {x:.3g} m, z = {z:.3g} m, θ = {th:.3g} rad"
 
 
+#: A relay silent this long has hung or lost its USB link (it sends a reading every 10 ms).
+RELAY_SILENT_S = 0.2
+#: Frames in a row with ẋ over the launch speed that start the flight: through the α-β-γ
+#: tracker one mocap outlier of 4 cm (a marker swap) reads as 3.3 m/s for a frame.
+LAUNCH_FRAMES = 3
+
+
+def _check_relay(link: RelayLink) -> None:
+    if (quiet := link.silent_for()) > RELAY_SILENT_S:
+        raise HardwareError(
+            f"serial port {link.config.port}: no frame from the relay for {quiet:.2f} s"
+        )
+
+
 def _wait_for_launch(
     mocap: MocapClient,
     est: StateEstimator,
@@ -613,32 +633,52 @@ def _wait_for_launch(
     link: RelayLink,
     trigger: PressureTrigger,
     on_armed=None,
-) -> float:
-    """Arm: track the glider on the launcher until ẋ exceeds the launch speed; the pressure
-    readings meanwhile set the trigger's baseline (and may hear a ring fired early). A pose
-    that is not finite is a HardwareError here (a NaN ẋ would never exceed it: armed forever)."""
+) -> tuple[float, list[tuple], list[tuple[float, float]]]:
+    """Arm: track the glider on the launcher until ẋ exceeds the launch speed for
+    `LAUNCH_FRAMES` frames in a row; the pressure readings meanwhile set the trigger's
+    baseline (and may hear a ring fired early). Returns the time of the first of those
+    frames (the launch, t = 0), those frames (t, x, z, θ) and the readings (t, p), all on
+    the mocap's clock.
+
+    HardwareError for a pose that is not finite (a NaN ẋ would never exceed it: armed for
+    ever), a pose outside the safety box (the flight would abort on its first frame, in the
+    air), or a relay gone silent."""
     first = None
     link.discard_input()  # the readings queued while the PC planned are stale
+    mocap.discard_queued()  # and so are the poses
+    readings: list[tuple[float, float]] = []
+    launch: list[tuple] = []  # the frames in a row over the launch speed
+    x0, x1, z0, z1 = cfg.safety_box
     while True:
         pose = mocap.next_pose(timeout=max(cfg.stale_mocap_s, 1.0))
         for p in link.pressures():
             trigger.update(pose.t, p)
+            readings.append((pose.t, p))
+        _check_relay(link)
+        where = _pose(pose.x, pose.z, pose.theta)
         if not all(math.isfinite(v) for v in (pose.x, pose.z, pose.theta)):
+            raise HardwareError(f"mocap pose not finite on the launcher: {where}")
+        if not (x0 <= pose.x <= x1 and z0 <= pose.z <= z1):
             raise HardwareError(
-                f"mocap pose not finite on the launcher: {_pose(pose.x, pose.z, pose.theta)}"
-            )
-        if first is None and on_armed is not None:
-            on_armed(
-                f"armed: tracking the glider at {_pose(pose.x, pose.z, pose.theta)}; "
-                f"launch it now (flight starts when ẋ > {cfg.launch_speed:g} m/s)"
+                f"the glider is outside controller.safety_box {list(cfg.safety_box)} on the "
+                f"launcher ({where}): widen it, or check that the mocap's origin is the mission's"
             )
         if first is None:
+            if on_armed is not None:
+                on_armed(
+                    f"armed: tracking the glider at {where}; launch it now (flight starts "
+                    f"when ẋ > {cfg.launch_speed:g} m/s for {LAUNCH_FRAMES} frames)"
+                )
             first = pose
             est.seed(pose.t, (pose.x, pose.z, pose.theta), np.zeros(3))
             continue
         est.update(pose.t, pose.x, pose.z, pose.theta)
-        if est.state()[XDOT] > cfg.launch_speed:
-            return pose.t
+        if est.state()[XDOT] <= cfg.launch_speed:
+            launch.clear()
+            continue
+        launch.append((pose.t, pose.x, pose.z, pose.theta))
+        if len(launch) >= LAUNCH_FRAMES:
+            return launch[0][0], launch, readings
 
 
 def _warm_up(sim, world: SimWorld | None) -> None:

@@ -82,6 +82,8 @@ class RelayLink:
         self.malformed = 0  # CRC-valid frames whose payload does not fit their type
         self._pending: list[Frame] = []
         self._reports: list[tuple[int, int, bool]] = []  # STATUS frames not yet taken
+        self._tail = b""  # the last bytes read: a READY line split across two reads
+        self._heard = time.monotonic()  # when the relay last sent a frame
 
     def open(self) -> None:
         """Open the port and wait for the relay's READY line."""
@@ -108,6 +110,7 @@ class RelayLink:
                     )
                     self._pending = self.decoder.feed(rest[end + 1 :])
                     self._configure()
+                    self._heard = time.monotonic()
                     return
             time.sleep(0.005)
         raise HardwareError(
@@ -175,10 +178,32 @@ class RelayLink:
         frames, self._pending = self._pending, []
         deadline = time.monotonic() + timeout
         while True:
-            frames += self.decoder.feed(self._read(4096))
+            data = self._read(4096)
+            if data:
+                self._check_restart(data)
+                got = self.decoder.feed(data)
+                if got:
+                    self._heard = time.monotonic()
+                frames += got
             if len(frames) >= wait_for or time.monotonic() > deadline:
                 return frames
             time.sleep(0.0002)
+
+    def _check_restart(self, data: bytes) -> None:
+        """A READY line after `open` is the relay booting again (a brown-out, a USB reset):
+        its failsafe is back at 1500 µs and [1000, 2000]. CONFIG goes again (the hold after
+        `close` is then the trim), and the flight ends: the servo was in failsafe meanwhile."""
+        seen, self._tail = self._tail + data, data[-len(READY_PREFIX) :]
+        if READY_PREFIX in seen:
+            try:
+                self._configure()
+            except HardwareError:
+                pass
+            raise HardwareError(f"serial port {self.config.port}: the relay restarted (READY)")
+
+    def silent_for(self) -> float:
+        """Seconds since the relay last sent a frame (it sends a reading every 10 ms)."""
+        return time.monotonic() - self._heard
 
     def pressures(self, wait_for: int = 0, timeout: float = 0.05) -> list[float]:
         """Pressure readings [Pa] received since the last poll, waiting up to `timeout` for
@@ -212,6 +237,8 @@ class RelayLink:
         self._pending = []
         self._reports = []
         self.decoder = FrameDecoder()
+        self._tail = b""
+        self._heard = time.monotonic()
         try:
             self.port.reset_input_buffer()
         except (serial.SerialException, OSError) as err:
@@ -453,6 +480,15 @@ class MocapClient:
                 poses.append(self._queue.get_nowait())
             except queue.Empty:
                 return poses
+
+    def discard_queued(self) -> None:
+        """Drop the poses queued so far (while the PC planned: up to 64 frames, half a
+        second old)."""
+        while True:
+            try:
+                self._queue.get_nowait()
+            except queue.Empty:
+                return
 
     def close(self, timeout: float = 0.5) -> bool:
         """Stop the reader; True when it ended (a streaming backend returns each frame)."""

@@ -804,6 +804,16 @@ def _inconsistent(m: Mission) -> list[str]:
             f"simulation.initial_state φ = {phi0:g} rad is outside the elevator's range "
             f"[{g.elevator_min:g}, {g.elevator_max:g}]"
         )
+    relay = m.hardware.relay
+    sign = -1.0 if relay.reverse else 1.0
+    for name, phi in (("elevator_min", g.elevator_min), ("elevator_max", g.elevator_max)):
+        us = relay.neutral_us + sign * phi * relay.us_per_rad
+        if not relay.min_us - 0.5 <= us <= relay.max_us + 0.5:  # the relay would clamp it
+            out.append(
+                f"glider.{name} {phi:g} rad needs {us:.0f} µs, outside hardware.relay's "
+                f"[min_us, max_us] = [{relay.min_us}, {relay.max_us}]: the servo would stop "
+                "short while the controller counts on the full travel"
+            )
     end = max(sim.steps, m.planner.horizon_steps) * sim.dt
     for t, rate in sim.elevator_rate_schedule:
         if abs(rate) > g.elevator_rate_max:

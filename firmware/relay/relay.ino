@@ -47,6 +47,7 @@ void setup() {
 
 void loop() {
   static uint32_t last_report = 0, last_schedule = 0;
+  static uint8_t readings = 0;  // STATUS after every 10th (millis() skips values: no % 100)
   uint32_t now = millis();
   while (Serial.available()) g_relay.on_byte((uint8_t)Serial.read(), now);
   g_relay.tick(now);
@@ -58,6 +59,6 @@ void loop() {
     uint8_t st[5] = {(uint8_t)(g_relay.parser.good & 0xFF), (uint8_t)(g_relay.parser.good >> 8),
                      (uint8_t)(g_relay.parser.bad & 0xFF), (uint8_t)(g_relay.parser.bad >> 8),
                      (uint8_t)g_relay.failsafe(now)};
-    if (now % 100 < 10) send_frame(relay::T_STATUS, st, 5);
+    if (++readings >= 10) { readings = 0; send_frame(relay::T_STATUS, st, 5); }
   }
 }
