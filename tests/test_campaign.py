@@ -349,11 +349,36 @@ def test_vpm_tune_writes_the_best_mission_and_the_table(tmp_path):
     assert res.exit_code == 0, res.stderr
     summary = json.loads(js.read_text())
     # noise_std 3.0 is the mission's own: flown once, as configuration 0
-    assert len(summary["trials"]) == 2 and summary["at_least_as_good"] is not None
+    assert len(summary["trials"]) == 2
+    if summary["best"] == 0:  # nothing to check on the held-apart seed
+        assert summary["at_least_as_good"] is None and "mission as given won" in res.stdout
+    else:
+        assert summary["at_least_as_good"] is not None
+        assert summary["holdout_paired"]["seeds"] == 1
     best = commands.load(str(out / "best.yaml"), {})
     assert best.planner.horizon_steps == 40
     rows = (out / "trials.csv").read_text().splitlines()
     assert len(rows) == 3 and rows[0].startswith("config,rung")
+
+
+def test_the_held_apart_check_compares_the_best_with_the_mission_seed_by_seed(tmp_path):
+    """When the mission itself wins there is nothing to check (it compared its own median
+    with itself and always said "at least as good"); otherwise the verdict comes with the
+    paired comparison on the held-apart seeds."""
+    mission, other = campaign.TuneTrial(0, {}), campaign.TuneTrial(1, {"planner.noise_std": 1})
+    mission.holdout = [0.10, 0.20, 0.30, 0.40, 0.50, 0.60, 0.70]
+    other.holdout = [0.05, 0.25, 0.20, 0.30, 0.45, 0.50, math.nan]  # the last aborted
+    args = ("m.yaml", "undisturbed", [0, 1], list(range(2, 9)))
+    report = commands.TuneReport(*args, [mission, other], other, tmp_path, tmp_path, tmp_path)
+    assert report.at_least_as_good is True
+    k, n, d, lo, hi = report.holdout_paired()
+    assert (
+        (k, n) == (5, 6) and d == pytest.approx(-0.075) and (lo, hi) == pytest.approx((-0.1, 0.05))
+    )
+    assert "better on 5 of 6, paired median Δ -7.5 cm [-10.0, +5.0]" in report.summary()
+    won = commands.TuneReport(*args, [mission, other], mission, tmp_path, tmp_path, tmp_path)
+    assert won.at_least_as_good is None and won.holdout_paired() is None
+    assert "the mission as given won the search" in won.summary()
 
 
 @pytest.mark.parametrize(

@@ -1,18 +1,36 @@
-"""Experiment statistics: the bootstrap interval of a median and paired comparisons."""
+"""Experiment statistics: the order-statistics interval of a median and paired comparisons."""
 
 import numpy as np
 import pytest
 
-from vpm_taichi.stats import median_ci, min_samples_for_ci, paired_difference_ci, paired_wins
+from vpm_taichi.stats import (
+    ci_coverage,
+    median_ci,
+    min_samples_for_ci,
+    paired_difference_ci,
+    paired_wins,
+)
 
 
-def test_median_ci_covers_the_true_median_at_its_level():
-    """For samples of 25 from N(0, 1), the 95% bootstrap interval of the median holds the true
-    median 0 in roughly 95% of repetitions (percentile bootstrap: slightly under)."""
-    rng = np.random.default_rng(1)
-    hits = [lo <= 0.0 <= hi for _, lo, hi in (median_ci(rng.normal(size=25), resamples=2000,
-                                                      seed=k) for k in range(200))]  # fmt: skip
-    assert 0.88 <= np.mean(hits) <= 0.99
+@pytest.mark.parametrize("n", [7, 10, 20, 25])
+def test_median_ci_covers_the_true_median_at_least_at_its_level(n):
+    """For samples of n from a skewed distribution (exponential, median ln 2), the 95%
+    interval holds the true median as often as the binomial formula says, and never less
+    than 95% (the percentile bootstrap held it 87.5% of the time at n = 7, ~93% at 20)."""
+    rng = np.random.default_rng(n)
+    reps = 4000
+    hits = [lo <= np.log(2) <= hi for _, lo, hi in (median_ci(x) for x in
+                                                      rng.exponential(size=(reps, n)))]  # fmt: skip
+    sigma = np.sqrt(0.05 * 0.95 / reps)
+    assert np.mean(hits) == pytest.approx(ci_coverage(n), abs=4 * sigma)
+    assert ci_coverage(n) >= 0.95 and np.mean(hits) > 0.95 - 4 * sigma
+
+
+def test_median_ci_is_the_order_statistics_interval():
+    """n = 20: ranks 6 and 15 (P(Bin(20, ½) ≤ 5) = 2.07%, coverage 95.86%)."""
+    x = np.random.default_rng(0).permutation(np.arange(1.0, 21.0))
+    assert median_ci(x) == (10.5, 6.0, 15.0)
+    assert ci_coverage(20) == pytest.approx(1 - 2 * 21700 / 2**20)
 
 
 def test_no_interval_from_fewer_samples_than_can_reach_the_level():

@@ -1409,11 +1409,28 @@ class TuneReport:
     @property
     def at_least_as_good(self) -> bool | None:
         """The best's held-apart median is no worse than the given mission's (None: no
-        held-apart seeds flown)."""
+        held-apart seeds flown, or the mission itself won and there is nothing to check)."""
         b, s = self.best.holdout_median, self.trials[0].holdout_median
-        if b is None or s is None:
+        if self.best.index == 0 or b is None or s is None:
             return None
         return bool(b <= s)
+
+    def holdout_paired(self) -> tuple[int, int, float, float, float] | None:
+        """(better on k of n held-apart seeds, median Δ best − mission [m] and its
+        `stats.median_ci`), over the seeds both flew to a final error; None without them."""
+        from .stats import paired_difference_ci, paired_wins
+
+        if self.best.index == 0 or not self.best.holdout or not self.trials[0].holdout:
+            return None
+        pairs = [
+            (b, s)
+            for b, s in zip(self.best.holdout, self.trials[0].holdout, strict=True)
+            if math.isfinite(b) and math.isfinite(s)
+        ]
+        if not pairs:
+            return None
+        b, s = np.array(pairs).T
+        return (*paired_wins(b, s), *paired_difference_ci(b, s))
 
     def summary(self) -> str:
         lines = [
@@ -1430,11 +1447,18 @@ class TuneReport:
                 f"{hold}              {name}"
             )
         verdict = self.at_least_as_good
-        if verdict is not None:
+        if self.best.index == 0:
+            lines.append("the mission as given won the search: best.yaml is the mission")
+        elif verdict is not None:
             b, s = self.best.holdout_median, self.trials[0].holdout_median
+            paired = ""
+            if (p := self.holdout_paired()) is not None:
+                k, n, d, lo, hi = p
+                ci = f" [{100 * lo:+.1f}, {100 * hi:+.1f}]" if math.isfinite(lo) else ""
+                paired = f" (better on {k} of {n}, paired median Δ {100 * d:+.1f} cm{ci})"
             lines.append(
                 f"held-apart seeds {self.holdout_seeds[0]}..{self.holdout_seeds[-1]}: best "
-                f"{100 * b:.1f} cm against the mission's {100 * s:.1f} cm: "
+                f"{100 * b:.1f} cm against the mission's {100 * s:.1f} cm{paired}: "
                 + ("at least as good" if verdict else "WORSE: keep the mission as it is")
             )
         lines.append(f"best mission: {self.best_mission}\ntable: {self.table}")
@@ -1449,6 +1473,13 @@ class TuneReport:
             "best": self.best.index,
             "best_mission": str(self.best_mission),
             "at_least_as_good": self.at_least_as_good,
+            "holdout_paired": (
+                None
+                if (p := self.holdout_paired()) is None
+                else dict(
+                    zip(("wins", "seeds", "median_delta_m", "low_m", "high_m"), p, strict=True)
+                )
+            ),
             "trials": [
                 {**t.row(), "errors_m": t.errors, "holdout_m": t.holdout} for t in self.trials
             ],
@@ -1567,8 +1598,8 @@ def tune(
 
             best = campaign.successive_halving(trials, tuning, evaluate, min_seeds, eta)
             held = list(range(seed + seeds, seed + seeds + holdout))
-            if held:
-                check = sorted({0, best.index})
+            if held and best.index != 0:  # the mission against itself would check nothing
+                check = [0, best.index]
                 done = fly_all([(c, s) for c in check for s in held])
                 for c in check:
                     trials[c].holdout = [done[c, s][0] for s in held]

@@ -1,9 +1,10 @@
-"""Statistics of an experiment as a referee reads it: medians with bootstrap confidence
-intervals (none from fewer than 6 samples), and comparisons paired by seed (the same launch,
-operator and noise draws)."""
+"""Statistics of an experiment as a referee reads it: medians with distribution-free
+confidence intervals (order statistics; none from fewer than 6 samples), and comparisons
+paired by seed (the same launch, operator and noise draws)."""
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -15,22 +16,40 @@ def min_samples_for_ci(level: float = 0.95) -> int:
     return math.ceil(1.0 - math.log2(1.0 - level) - 1e-12)
 
 
-def median_ci(
-    values: np.ndarray, level: float = 0.95, resamples: int = 10_000, seed: int = 0
-) -> tuple[float, float, float]:
-    """(median, low, high): the percentile bootstrap interval of the median at `level`
-    (a fixed resampling seed, so a report is reproducible). With fewer samples than
-    `min_samples_for_ci(level)` no interval reaches that level (the bootstrap's would be
-    [min, max], 75% at n = 3): low and high are NaN. Callers remove NaN values first."""
-    v = np.asarray(values, float)
-    if v.size == 0:
+def median_ci(values: np.ndarray, level: float = 0.95) -> tuple[float, float, float]:
+    """(median, low, high): the distribution-free interval of the median from the order
+    statistics, [X_(j), X_(n+1−j)] with j the largest rank whose coverage
+    1 − 2·P(Bin(n, ½) ≤ j − 1) is at least `level` (for any continuous distribution: 96.9%
+    at n = 6, 95.9% at 20). The percentile bootstrap used before fell short: 87.5% at n = 7,
+    ~93% at 20. With fewer samples than `min_samples_for_ci(level)` no interval reaches the
+    level: low and high are NaN. Callers remove NaN values first."""
+    v = np.sort(np.asarray(values, float))
+    n = v.size
+    if n == 0:
         return (float("nan"),) * 3
-    if v.size < min_samples_for_ci(level):
-        return float(np.median(v)), float("nan"), float("nan")
-    rng = np.random.default_rng(seed)
-    boot = np.median(v[rng.integers(0, v.size, (resamples, v.size))], axis=1)
-    a = (1.0 - level) / 2.0
-    return float(np.median(v)), float(np.quantile(boot, a)), float(np.quantile(boot, 1.0 - a))
+    med = float(np.median(v))
+    if n < min_samples_for_ci(level):
+        return med, float("nan"), float("nan")
+    j = rank_for_ci(n, level)
+    return med, float(v[j - 1]), float(v[n - j])
+
+
+@functools.cache
+def rank_for_ci(n: int, level: float = 0.95) -> int:
+    """The largest j ≥ 1 with 1 − 2·P(Bin(n, ½) ≤ j − 1) ≥ `level` (n ≥ min_samples_for_ci)."""
+    from scipy.stats import binom
+
+    j = 1
+    while j < n // 2 and 1.0 - 2.0 * binom.cdf(j, n, 0.5) >= level:
+        j += 1
+    return j
+
+
+def ci_coverage(n: int, level: float = 0.95) -> float:
+    """The exact coverage of `median_ci`'s interval for n samples."""
+    from scipy.stats import binom
+
+    return 1.0 - 2.0 * float(binom.cdf(rank_for_ci(n, level) - 1, n, 0.5))
 
 
 def paired_wins(errors: np.ndarray, baseline: np.ndarray) -> tuple[int, int]:
@@ -43,7 +62,7 @@ def paired_wins(errors: np.ndarray, baseline: np.ndarray) -> tuple[int, int]:
 
 
 def paired_difference_ci(
-    errors: np.ndarray, baseline: np.ndarray, level: float = 0.95, resamples: int = 10_000
+    errors: np.ndarray, baseline: np.ndarray, level: float = 0.95
 ) -> tuple[float, float, float]:
-    """The median of the per-seed differences errors − baseline, with its bootstrap CI."""
-    return median_ci(np.asarray(errors, float) - np.asarray(baseline, float), level, resamples)
+    """The median of the per-seed differences errors − baseline, with its `median_ci`."""
+    return median_ci(np.asarray(errors, float) - np.asarray(baseline, float), level)

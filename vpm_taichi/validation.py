@@ -396,14 +396,14 @@ def run_theory(glider: GliderParams | None = None, quick: bool = False) -> Theor
     n = np.array([-math.sin(a), math.cos(a)])
     x_cp = sim.layout.reference - res.moment[0, -1] / (res.force[0, -1] @ n)
     nb = sim.vpm.bound_vortices
-    rep.add(
-        "steady thin airfoil (s=50)",
+    rep.add(  # a check of the discretization, not of thin-airfoil theory's c/4
+        f"steady, the N_b = {nb} layout (s=50)",
         "centre of pressure x_cp/c",
         x_cp / g.chord,
         0.25 + 0.25 / nb,
         x_cp / g.chord - (0.25 + 0.25 / nb),
         0.005,
-        "c/4 + c/(4N_b) for this layout (c/4 as N_b → ∞)",
+        "the lumped-vortex layout's own c/4 + c/(4N_b); thin-airfoil c/4 only as N_b → ∞",
     )
     # Theodorsen: harmonic plunge and pitch about c/4.
     ks = (0.5,) if quick else K_VALUES
