@@ -618,6 +618,20 @@ def missions_show(
     typer.echo(_call(commands.show_mission, name).summary(), nl=False)
 
 
+@app.command()
+def compare(
+    before: Annotated[Path, typer.Argument(help="A `vpm fly --json` file.")],
+    after: Annotated[Path, typer.Argument(help="Another, flown on some of the same seeds.")],
+    json_path: Annotated[Path | None, typer.Option("--json", help="Write the table.")] = None,
+) -> None:
+    """Two runs of `vpm fly` paired by seed: wins and the median difference per condition."""
+    check_json(json_path, inputs={"before": before, "after": after})
+    result = _call(commands.compare, before, after)
+    typer.echo(result.summary())
+    if json_path is not None:
+        write_json(json_path, result.to_json())
+
+
 @validate_app.command("theory")
 def validate_theory(
     out: Annotated[Path | None, typer.Option(help="Folder for figures and the log.")] = None,

@@ -117,3 +117,48 @@ def test_conditions_that_flew_different_seeds_are_paired_on_the_shared_ones():
     p = FlyReport("m.yaml", True, 4, runs, Path("o"), None).to_json()["paired_vs_uncompensated"]
     assert (p["compensated"]["wins"], p["compensated"]["seeds"]) == (2, 3)
     assert p["compensated"]["median_delta_m"] == pytest.approx(-0.3)
+
+
+def test_vpm_compare_pairs_two_runs_by_seed(tmp_path):
+    """Two `vpm fly --json` files (as FlyReport writes them): paired on the seeds both flew
+    to a final error, per condition both have; not such a file is one line, exit 2."""
+    import json
+    from pathlib import Path
+
+    from typer.testing import CliRunner
+
+    from cli import app, write_json
+    from vpm_taichi.commands import FlyReport
+    from vpm_taichi.flight import FlightLog
+
+    target = np.array([3.5, 0.0, 0.785, 0.0, 0.5, -0.5, 0.0])
+
+    def run(path, dists, seed0=0):
+        logs = []
+        for s, d in enumerate(dists, seed0):
+            f = FlightLog("undisturbed", s, "sim", True, 0.01, target)
+            if d is not None:
+                f.truth.append(target + [d, 0, 0, 0, 0, 0, 0])
+            logs.append(f)
+        write_json(
+            path,
+            FlyReport("m.yaml", True, len(dists), {"undisturbed": logs}, Path("o"), None).to_json(),
+        )
+
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    run(a, [0.10, 0.20, 0.30, 0.40, 0.50, 0.60, 0.70, 0.80])
+    run(b, [0.30, 0.35, 0.40, 0.45, 0.55, 0.60, None, 0.70, 0.10], seed0=1)  # seeds 1..9
+    out = tmp_path / "c.json"
+    res = CliRunner().invoke(app, ["compare", str(a), str(b), "--json", str(out)])
+    assert res.exit_code == 0, res.stderr
+    row = json.loads(out.read_text())["conditions"][0]
+    # seeds 1–6 (7 has no final error in b, 8 and 9 are not in a): b − a = +0.10, +0.05,
+    # 0, −0.05, −0.05, −0.10
+    assert (row["seeds"], row["after_better"], row["equal"]) == (6, 3, 1)
+    assert row["median_delta_m"] == pytest.approx(-0.025)
+    assert row["delta_ci_m"] == pytest.approx([-0.1, 0.1])  # n = 6: [min, max]
+    assert "undisturbed" in res.stdout
+    bad = tmp_path / "x.json"
+    bad.write_text('{"rows": []}')
+    res = CliRunner().invoke(app, ["compare", str(a), str(bad)])
+    assert res.exit_code == 2 and "not the --json of vpm fly" in res.stderr

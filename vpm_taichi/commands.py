@@ -1486,6 +1486,84 @@ class TuneReport:
         }
 
 
+@dataclass
+class CompareReport:
+    """`vpm compare`: two `vpm fly --json` runs paired by seed, per condition both flew."""
+
+    before: Path
+    after: Path
+    rows: list[dict]
+
+    def summary(self) -> str:
+        lines = [
+            f"{self.after} against {self.before}, paired by seed (final distance to the perch):",
+            "condition       seeds  before median  after median  after better / equal  "
+            "median Δ after − before [95% CI]",
+        ]
+        for r in self.rows:
+            ci = r["delta_ci_m"]
+            band = f" [{100 * ci[0]:+.1f}, {100 * ci[1]:+.1f}]" if math.isfinite(ci[0]) else ""
+            lines.append(
+                f"{r['condition']:14s}  {r['seeds']:5d}  {100 * r['before_median_m']:10.1f} cm"
+                f"  {100 * r['after_median_m']:9.1f} cm  {r['after_better']:9d} / "
+                f"{r['equal']:<9d}  {100 * r['median_delta_m']:+.1f} cm{band}"
+            )
+        return "\n".join(lines)
+
+    def to_json(self) -> dict:
+        return {"before": str(self.before), "after": str(self.after), "conditions": self.rows}
+
+
+def _flown_errors(path: Path) -> dict[str, dict[int, float]]:
+    """{condition: {seed: final error [m]}} of a `vpm fly --json` file (no final error: left
+    out); a file that is not one is a CommandError."""
+    import json
+
+    try:
+        data = json.loads(Path(path).read_text())
+        out = {}
+        for cond, c in data["conditions"].items():
+            pairs = zip(c["seeds"], c["final_error_m"], strict=True)
+            out[cond] = {int(s): float(e) for s, e in pairs if e is not None}
+        return out
+    except OSError as err:
+        raise CommandError(f"{path}: cannot read ({err.strerror or err})") from None
+    except (ValueError, KeyError, TypeError, AttributeError):
+        raise CommandError(f"{path}: not the --json of vpm fly") from None
+
+
+def compare(before: Path, after: Path) -> CompareReport:
+    """Pair two `vpm fly --json` runs by seed: for each condition both flew, on the seeds
+    both flew to a final error, on how many `after` is lower and the median difference with
+    its `stats.median_ci`."""
+    from .stats import paired_difference_ci, paired_wins
+
+    a, b = _flown_errors(before), _flown_errors(after)
+    rows = []
+    for cond in [c for c in a if c in b]:
+        seeds = sorted(set(a[cond]) & set(b[cond]))
+        if not seeds:
+            continue
+        x, y = np.array([a[cond][s] for s in seeds]), np.array([b[cond][s] for s in seeds])
+        wins, n = paired_wins(y, x)
+        d, lo, hi = paired_difference_ci(y, x)
+        rows.append(
+            {
+                "condition": cond,
+                "seeds": n,
+                "before_median_m": float(np.median(x)),
+                "after_median_m": float(np.median(y)),
+                "after_better": wins,
+                "equal": int(np.sum(y == x)),
+                "median_delta_m": d,
+                "delta_ci_m": [lo, hi],
+            }
+        )
+    if not rows:
+        raise CommandError(f"{before} and {after} share no condition flown on the same seeds")
+    return CompareReport(Path(before), Path(after), rows)
+
+
 def tune(
     mission: str = "perch.yaml",
     *,
