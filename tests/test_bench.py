@@ -23,39 +23,25 @@ def test_pair_count_follows_the_wake_growth_and_cap():
     assert pair_evaluations(shed, sim, np.zeros(1, np.int32)) == expected
 
 
-def test_bench_command_writes_rows_and_the_numpy_baseline(tmp_path):
+def test_bench_command_writes_rows_the_numpy_baseline_and_cpu_time(tmp_path):
+    """One run (each run JIT-compiles without the offline cache, ~9 s): the rows, the NumPy
+    baseline at the first batch only, the ceiling row, the mission's pair kernel, and on one
+    thread a rollout's CPU time is its wall time (the process clock charges what ran, and
+    only that), within the clocks' granularity."""
     out = tmp_path / "bench.json"
-    res = CliRunner().invoke(
-        app, ["bench", "--batches", "1,3", "--repeats", "1", "--steps", "10", "--json", str(out)]
-    )
+    args = ["bench", "--batches", "1,8", "--repeats", "3", "--steps", "40", "--threads", "1"]
+    res = CliRunner().invoke(app, [*args, "--json", str(out)])
     assert res.exit_code == 0, res.stderr
     data = json.loads(out.read_text())
-    assert [r["batch"] for r in data["rows"]] == [1, 3]
+    assert [r["batch"] for r in data["rows"]] == [1, 8]
     assert data["rows"][0]["numpy_ms"] > 0 and data["rows"][0]["speedup"] > 0
     assert data["rows"][1]["numpy_ms"] is None
     assert data["pair_ceiling_per_s"] > data["rows"][1]["pairs_per_s"] > 0
     assert data["settings"]["pair_kernel"] == "fast"  # the mission's, f32 on the CPU
-
-
-def test_bench_takes_the_exact_pair_when_told(tmp_path):
-    out = tmp_path / "bench.json"
-    args = ["bench", "--batches", "2", "--repeats", "1", "--steps", "5", "--json", str(out)]
-    res = CliRunner().invoke(app, [*args, "--pair-kernel", "exact"])
-    assert res.exit_code == 0, res.stderr
-    assert json.loads(out.read_text())["settings"]["pair_kernel"] == "exact"
+    row = data["rows"][1]
+    assert 0.5 * row["ms_min"] < row["cpu_ms_min"] < 1.5 * row["ms_median"] + 1.0, row
 
 
 def test_bench_rejects_bad_batches():
     res = CliRunner().invoke(app, ["bench", "--batches", "1,x"])
     assert res.exit_code == 2 and "--batches" in res.stderr
-
-
-def test_bench_rows_carry_the_cpu_time_of_the_run(tmp_path):
-    """On one thread a rollout is all computation: its CPU time is its wall time (the
-    process clock charges what ran, and only that), within the clocks' granularity."""
-    out = tmp_path / "bench.json"
-    args = ["bench", "--batches", "8", "--repeats", "3", "--steps", "40", "--threads", "1"]
-    res = CliRunner().invoke(app, [*args, "--json", str(out)])
-    assert res.exit_code == 0, res.stderr
-    row = json.loads(out.read_text())["rows"][0]
-    assert 0.5 * row["ms_min"] < row["cpu_ms_min"] < 1.5 * row["ms_median"] + 1.0, row

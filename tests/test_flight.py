@@ -30,6 +30,8 @@ SMALL = {
     "controller": {"replan_samples": 32, "replan_fit_samples": 32, "replan_iterations": 1},
 }
 
+pytestmark = pytest.mark.f32  # the flights as `vpm fly` flies them
+
 
 def _mission(base="perch_disturbed.yaml", **extra):
     data = load_mission(base).model_dump()

@@ -13,6 +13,8 @@ SMALL = {
     "controller": {"replan_samples": 48, "replan_fit_samples": 48, "replan_iterations": 2},
 }
 
+pytestmark = pytest.mark.f32  # the flights as `vpm fly` flies them
+
 
 def _mission(base="perch.yaml", sitl=None, **sections):
     data = load_mission(base).model_dump()
