@@ -270,3 +270,14 @@ def test_fuzz_frame_accessors_read_or_refuse(kind, payload):
 def test_channel_pulses_are_clipped_to_the_frame_range():
     (frame,) = FrameDecoder().feed(encode_channels([70000, -5, 1500], 3))
     assert frame.channels() == [0xFFFF, 0, 1500]
+
+
+def test_the_decoder_counts_ready_lines_between_frames_not_inside_them():
+    """A relay that boots again says READY between its frames; a frame whose payload spells
+    the same bytes (hypothesis found one) is a frame, not a restart."""
+    dec = FrameDecoder()
+    inside = encode(PRESSURE, 0, b"READY vpm-relay")
+    assert len(dec.feed(inside)) == 1 and dec.ready_lines == 0
+    got = dec.feed(encode_pressure(1.0, 1) + b"\x00READY vpm-")
+    got += dec.feed(b"relay 2\r\n" + encode_pressure(2.0, 2))  # split across two reads
+    assert [f.pressure() for f in got] == [1.0, 2.0] and dec.ready_lines == 1

@@ -82,7 +82,6 @@ class RelayLink:
         self.malformed = 0  # CRC-valid frames whose payload does not fit their type
         self._pending: list[Frame] = []
         self._reports: list[tuple[int, int, bool]] = []  # STATUS frames not yet taken
-        self._tail = b""  # the last bytes read: a READY line split across two reads
         self._heard = time.monotonic()  # when the relay last sent a frame
 
     def open(self) -> None:
@@ -180,8 +179,8 @@ class RelayLink:
         while True:
             data = self._read(4096)
             if data:
-                self._check_restart(data)
                 got = self.decoder.feed(data)
+                self._check_restart()
                 if got:
                     self._heard = time.monotonic()
                 frames += got
@@ -189,12 +188,11 @@ class RelayLink:
                 return frames
             time.sleep(0.0002)
 
-    def _check_restart(self, data: bytes) -> None:
+    def _check_restart(self) -> None:
         """A READY line after `open` is the relay booting again (a brown-out, a USB reset):
         its failsafe is back at 1500 µs and [1000, 2000]. CONFIG goes again (the hold after
         `close` is then the trim), and the flight ends: the servo was in failsafe meanwhile."""
-        seen, self._tail = self._tail + data, data[-len(READY_PREFIX) :]
-        if READY_PREFIX in seen:
+        if self.decoder.ready_lines:
             try:
                 self._configure()
             except HardwareError:
@@ -237,7 +235,6 @@ class RelayLink:
         self._pending = []
         self._reports = []
         self.decoder = FrameDecoder()
-        self._tail = b""
         self._heard = time.monotonic()
         try:
             self.port.reset_input_buffer()

@@ -94,13 +94,16 @@ class Frame:
 class FrameDecoder:
     """Incremental decoder: feed bytes, get whole frames; resynchronizes on garbage.
 
-    `corrupted` counts frames whose CRC or length failed; `skipped` bytes outside frames.
+    `corrupted` counts frames whose CRC or length failed; `skipped` bytes outside frames;
+    `ready_lines` the relay's READY lines among those (a frame's payload is not one).
     """
 
     def __init__(self) -> None:
         self.buf = bytearray()
         self.corrupted = 0
         self.skipped = 0
+        self.ready_lines = 0
+        self._outside = b""  # the last bytes skipped: a READY line split across feeds
 
     def feed(self, data: bytes) -> list[Frame]:
         self.buf += data
@@ -108,12 +111,9 @@ class FrameDecoder:
         while True:
             i = self.buf.find(SYNC)
             if i < 0:
-                keep = 1 if self.buf[-1:] == SYNC[:1] else 0
-                self.skipped += len(self.buf) - keep
-                del self.buf[: len(self.buf) - keep]
+                self._skip(len(self.buf) - (1 if self.buf[-1:] == SYNC[:1] else 0))
                 return frames
-            self.skipped += i
-            del self.buf[:i]
+            self._skip(i)
             if len(self.buf) < 5:
                 return frames
             n = self.buf[4]
@@ -131,3 +131,13 @@ class FrameDecoder:
                 continue
             frames.append(Frame(body[0], body[1], body[3:]))
             del self.buf[: 7 + n]
+
+    def _skip(self, n: int) -> None:
+        if n <= 0:
+            return
+        self.skipped += n
+        self._outside = (self._outside + bytes(self.buf[:n]))[-2 * len(READY_PREFIX) :]
+        if READY_PREFIX in self._outside:
+            self.ready_lines += 1
+            self._outside = b""
+        del self.buf[:n]
