@@ -7,8 +7,9 @@ motion is replayed through the VPM (prescribed kinematics, its wake simulated al
 through the quasi-static flat plate, and each model's body-z acceleration a·n,
 n = (−sin θ, cos θ), is compared with the measured one.
 
-CSV format (header required, SI units, one row per mocap frame):
-``t, x, z, theta`` and either ``phi`` (elevator angle [rad]) or ``elevator_cmd`` (commanded
+CSV format (header required, SI units, one row per mocap frame, the flight's axes: x
+forward along the flight, z up, θ nose-up; a z-down or y-up export reads as gravity-sized
+errors): ``t, x, z, theta`` and either ``phi`` (elevator angle [rad]) or ``elevator_cmd`` (commanded
 elevator angle [rad], passed through the servo model's rate limit); ``t`` strictly
 increasing; no empty or non-numeric cells. Header names are matched without case or
 surrounding spaces. UTF-8 (with or without the BOM Excel writes) or UTF-16 with its BOM;

@@ -133,8 +133,9 @@ def wagner_run(glider, n_b=20, frac=0.02, cfl=0.05, s_end=50.0, alpha_deg=5.0, m
 def harmonic_run(
     glider, motion: str, k: float, n_b=20, frac=0.02, cfl=0.05, model: VPMParams | None = None
 ) -> complex:
-    """Ĉ_L / (ĥ/b) (plunge) or Ĉ_L / α̂ (pitch about c/4) of the model, last of 3 periods
-    (with `model`: that model at U·Δt/c = cfl)."""
+    """Ĉ_L / (ĥ/b) (plunge) or Ĉ_L / α̂ (pitch about c/4) of the model, the last period of
+    3 (k > 0.2) or 2 (k ≤ 0.2: the wake's start has left by then; 2, 3 and 5 periods agree to
+    0.1% at k = 0.2) (with `model`: that model at U·Δt/c = cfl)."""
     c, b = glider.chord, glider.chord / 2
     periods = 3 if k > 0.2 else 2
     sim = (
