@@ -68,27 +68,18 @@ def test_two_workers_fly_the_serial_trials_bit_for_bit(tmp_path, ray_session):
     assert "compensated-00.rrd" in names and len(dist.figures) == 3
 
 
-def test_plan_sweep_on_two_workers_equals_serial(tmp_path, ray_session):
-    m = _mission(tmp_path)
-    kw = {"iterations": 2, "sweep": True, "sweep_points": 5}
-    serial = commands.plan(m, out=tmp_path / "a.npz", log=tmp_path / "a.rrd", **kw)
-    dist = commands.plan(m, out=tmp_path / "b.npz", log=tmp_path / "b.rrd", workers=2, **kw)
-    assert serial.record["sweep"] == dist.record["sweep"]
-    assert serial.record["sweep"]["state"] == "xdot" and "sweeps" not in serial.record
-
-
 def test_plan_sweep_of_two_slices_on_two_workers_equals_serial(tmp_path, ray_session):
     m = _mission(tmp_path)
     kw = {
         "iterations": 1,
         "sweep": True,
         "sweep_points": 3,
-        "sweep_states": ("zdot", "theta"),
-        "sweep_ranges": ((-0.5, 0.5), "-0.05,0.05"),
+        "sweep_states": ("xdot", "theta"),
+        "sweep_ranges": ((6.0, 8.0), "-0.05,0.05"),
     }
     serial = commands.plan(m, out=tmp_path / "a.npz", log=tmp_path / "a.rrd", **kw)
     dist = commands.plan(m, out=tmp_path / "b.npz", log=tmp_path / "b.rrd", workers=2, **kw)
-    assert [s["state"] for s in serial.record["sweeps"]] == ["zdot", "theta"]
+    assert [s["state"] for s in serial.record["sweeps"]] == ["xdot", "theta"]
     assert serial.record["sweeps"][1]["theta"] == [-0.05, 0.0, 0.05]
     assert serial.record["sweeps"] == dist.record["sweeps"]
     assert serial.record["sweep"] == dist.record["sweeps"][0]

@@ -183,6 +183,7 @@ def test_vpm_plan_writes_plan_log_and_sweep(tmp_path):
     summary = json.loads(js.read_text())
     assert len(summary["cost_history"]) == 4 and summary["final_error"]["position_m"] > 0
     assert set(summary["sweep"]["policies"]) == {"open loop", "LS-TVLQR", "FD-TVLQR"}
+    assert summary["sweep"]["state"] == "xdot" and "sweeps" not in summary  # one slice
     assert Plan.load(out).gains.shape == (77, 7)
     assert fig.stat().st_size > 10_000
     entities = {c.entity_path for c in RrdReader(log).stream()}
