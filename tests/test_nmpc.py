@@ -91,3 +91,24 @@ def test_ring_trigger_replans_within_one_control_period_and_supersedes(fired):
     before = [r for r in log.replans if r.id < ring[0].id and r.t_reply is not None]
     assert not any(r.accepted and r.t_reply >= first for r in before)
     assert any(r.accepted for r in log.replans if r.id >= ring[0].id)
+
+
+def test_each_replan_is_built_on_the_policy_that_takes_effect_on_its_tick(monkeypatch):
+    """At 10 Hz with a 100 ms planning latency, reply n − 1 takes effect on the tick that
+    requests n: the request projects with it and warm-starts from its mean. The request
+    was built before that tick's reply was taken in, on reply n − 2 (two interleaved MPPI
+    chains, each advancing every 0.2 s)."""
+    from vpm_taichi.controller import NMPC
+
+    built_on = {}
+    request = NMPC.request
+
+    def recording(self, t, x_hat, req_id, event=None):
+        built_on[req_id] = self.policy.id
+        return request(self, t, x_hat, req_id, event)
+
+    monkeypatch.setattr(NMPC, "request", recording)
+    log = _fly(_mission())
+    accepted = {r.id for r in log.replans if r.accepted}
+    assert len(built_on) >= 5 and {1, 2, 3} <= accepted
+    assert all(built_on[n] == n - 1 for n in built_on if n >= 2 and n - 1 in accepted), built_on

@@ -515,9 +515,9 @@ class _Flight:
         self.log.fatal = True
 
     def _replan(self, t: float, x_hat: np.ndarray) -> None:
-        """Request a replan at 10 Hz, or at once when the ring entered the model (an event
-        pre-empts the grid, and a replan in flight that does not know the ring is
-        superseded); take the replies that are due."""
+        """Take the replies that are due, then request a replan at 10 Hz, or at once when
+        the ring entered the model (an event pre-empts the grid, and a replan in flight that
+        does not know the ring is superseded)."""
         nmpc = self.nmpc
         event = self.event
         if event is not None:
@@ -528,7 +528,17 @@ class _Flight:
             elif self.proc.busy is not None and self.proc.busy not in self.superseded:
                 self.superseded.add(self.proc.busy)
                 nmpc.supersede(self.proc.busy, t)
-        if t >= self.next_replan or event is not None:
+        # The replies due first: a request on this tick projects with, and warm-starts from,
+        # the policy that takes effect now (before, request n was built on reply n − 2, and
+        # in real time a reply waiting in the pipe cost its grid slot).
+        if self.fast:
+            for item in [p for p in self.pending if p[0] <= t + 1e-9]:
+                self.pending.remove(item)
+                nmpc.accept(item[2], item[0], item[1])
+        elif self.proc is not None:
+            for rid, reply in self.proc.poll():
+                nmpc.accept(reply, t, rid)
+        if t >= self.next_replan - 1e-9 or event is not None:  # 0.1 + 0.1 + 0.1 > 0.3
             if self.fast:
                 self.req_id += 1
                 req = nmpc.request(t, x_hat, self.req_id, event)
@@ -543,13 +553,6 @@ class _Flight:
                 self._sent_request(t)
             elif event is None:  # busy on the grid: this slot is skipped
                 self.next_replan += 1.0 / self.cfg.replan_hz
-        if self.fast:
-            for item in [p for p in self.pending if p[0] <= t + 1e-9]:
-                self.pending.remove(item)
-                nmpc.accept(item[2], item[0], item[1])
-        elif self.proc is not None:
-            for rid, reply in self.proc.poll():
-                nmpc.accept(reply, t, rid)
 
     def _sent_request(self, t: float) -> None:
         """A request went out: the event is served and the 10 Hz grid restarts from now."""
