@@ -105,6 +105,14 @@ def fail(message: str, code: int = 2) -> None:
     raise typer.Exit(code)
 
 
+def _hard_exit(code: int) -> None:
+    """Exit without the interpreter's teardown: a mocap SDK thread stuck in C++ would abort
+    it (exit 134)."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 def _call(command: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
     """The command's result; its CommandError is a one-line error and its exit code."""
     from vpm_taichi.runtime import ArchUnavailable
@@ -112,11 +120,9 @@ def _call(command: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
     try:
         return command(*args, **kwargs)
     except CommandError as err:
-        if err.stuck_reader:  # the mocap SDK's thread would abort the interpreter at exit
+        if err.stuck_reader:
             typer.echo(f"error: {err.message}", err=True)
-            sys.stdout.flush()
-            sys.stderr.flush()
-            os._exit(err.code)
+            _hard_exit(err.code)
         fail(err.message, err.code)
     except ArchUnavailable as err:
         fail(str(err), 2)
@@ -529,9 +535,7 @@ def fly(
     if result.failure:
         typer.echo(f"error: {result.failure.failure_reason}", err=True)
         if result.failure.hardware_reader:
-            sys.stdout.flush()
-            sys.stderr.flush()
-            os._exit(result.exit_code)  # the mocap SDK's thread would abort the interpreter
+            _hard_exit(result.exit_code)
         raise typer.Exit(result.exit_code)
 
 

@@ -1092,20 +1092,19 @@ class FlyReport:
         """Compensated and oracle against uncompensated, seed by seed (the same seeds fly
         every condition: the same launch, mocap and pressure noise draws, and the disturbed
         ones the same firing time)."""
-        from .stats import paired_difference_ci, paired_wins
+        from .stats import paired_by_seed, paired_difference_ci, paired_wins
 
         base = self.results.get("uncompensated")
         out = {}
         for c in ("compensated", "oracle"):
             if base is None or c not in self.results:
                 continue
-            # The seeds both flew to a final error (a run ended by a fault flew fewer).
-            mine = {f.seed: f.final_error for f in self.results[c]}
-            theirs = {f.seed: f.final_error for f in base}
-            seeds = [s for s in mine if s in theirs and np.isfinite([mine[s], theirs[s]]).all()]
-            if not seeds:
+            e, b = paired_by_seed(
+                {f.seed: f.final_error for f in self.results[c]},
+                {f.seed: f.final_error for f in base},
+            )
+            if not e.size:
                 continue
-            e, b = np.array([mine[s] for s in seeds]), np.array([theirs[s] for s in seeds])
             wins, n = paired_wins(e, b)
             med, lo, hi = paired_difference_ci(e, b)
             out[c] = {
@@ -1418,18 +1417,16 @@ class TuneReport:
     def holdout_paired(self) -> tuple[int, int, float, float, float] | None:
         """(better on k of n held-apart seeds, median Δ best − mission [m] and its
         `stats.median_ci`), over the seeds both flew to a final error; None without them."""
-        from .stats import paired_difference_ci, paired_wins
+        from .stats import paired_by_seed, paired_difference_ci, paired_wins
 
         if self.best.index == 0 or not self.best.holdout or not self.trials[0].holdout:
             return None
-        pairs = [
-            (b, s)
-            for b, s in zip(self.best.holdout, self.trials[0].holdout, strict=True)
-            if math.isfinite(b) and math.isfinite(s)
-        ]
-        if not pairs:
+        b, s = paired_by_seed(
+            dict(zip(self.holdout_seeds, self.best.holdout, strict=True)),
+            dict(zip(self.holdout_seeds, self.trials[0].holdout, strict=True)),
+        )
+        if not b.size:
             return None
-        b, s = np.array(pairs).T
         return (*paired_wins(b, s), *paired_difference_ci(b, s))
 
     def summary(self) -> str:
@@ -1517,8 +1514,6 @@ class CompareReport:
 def _flown_errors(path: Path) -> dict[str, dict[int, float]]:
     """{condition: {seed: final error [m]}} of a `vpm fly --json` file (no final error: left
     out); a file that is not one is a CommandError."""
-    import json
-
     try:
         data = json.loads(Path(path).read_text())
         out = {}
@@ -1536,15 +1531,14 @@ def compare(before: Path, after: Path) -> CompareReport:
     """Pair two `vpm fly --json` runs by seed: for each condition both flew, on the seeds
     both flew to a final error, on how many `after` is lower and the median difference with
     its `stats.median_ci`."""
-    from .stats import paired_difference_ci, paired_wins
+    from .stats import paired_by_seed, paired_difference_ci, paired_wins
 
     a, b = _flown_errors(before), _flown_errors(after)
     rows = []
     for cond in [c for c in a if c in b]:
-        seeds = sorted(set(a[cond]) & set(b[cond]))
-        if not seeds:
+        y, x = paired_by_seed(b[cond], a[cond])
+        if not x.size:
             continue
-        x, y = np.array([a[cond][s] for s in seeds]), np.array([b[cond][s] for s in seeds])
         wins, n = paired_wins(y, x)
         d, lo, hi = paired_difference_ci(y, x)
         rows.append(

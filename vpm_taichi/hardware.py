@@ -47,10 +47,13 @@ class ElevatorCalibration:
     min_us: int = 1000
     max_us: int = 2000
 
-    def pulse(self, phi: float) -> int:
+    def unclamped(self, phi: float) -> float:
+        """The pulse width [µs] for φ before the [min_us, max_us] clamp."""
         sign = -1.0 if self.reverse else 1.0
-        us = self.neutral_us + sign * phi * self.us_per_rad
-        return int(round(min(max(us, self.min_us), self.max_us)))
+        return self.neutral_us + sign * phi * self.us_per_rad
+
+    def pulse(self, phi: float) -> int:
+        return int(round(min(max(self.unclamped(phi), self.min_us), self.max_us)))
 
     def angle(self, pulse_us: int) -> float:
         sign = -1.0 if self.reverse else 1.0

@@ -805,9 +805,9 @@ def _inconsistent(m: Mission) -> list[str]:
             f"[{g.elevator_min:g}, {g.elevator_max:g}]"
         )
     relay = m.hardware.relay
-    sign = -1.0 if relay.reverse else 1.0
+    cal = relay.calibration()
     for name, phi in (("elevator_min", g.elevator_min), ("elevator_max", g.elevator_max)):
-        us = relay.neutral_us + sign * phi * relay.us_per_rad
+        us = cal.unclamped(phi)
         if not relay.min_us - 0.5 <= us <= relay.max_us + 0.5:  # the relay would clamp it
             out.append(
                 f"glider.{name} {phi:g} rad needs {us:.0f} µs, outside hardware.relay's "

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Mapping
 
 import numpy as np
 
@@ -50,6 +51,22 @@ def ci_coverage(n: int, level: float = 0.95) -> float:
     from scipy.stats import binom
 
     return 1.0 - 2.0 * float(binom.cdf(rank_for_ci(n, level) - 1, n, 0.5))
+
+
+def paired_by_seed(
+    errors: Mapping[int, float], baseline: Mapping[int, float]
+) -> tuple[np.ndarray, np.ndarray]:
+    """The two {seed: final error} maps as arrays over the seeds both flew to a final error
+    (a run ended by a fault, or a flight with none, leaves its seed out), in seed order."""
+    seeds = sorted(
+        s
+        for s in errors
+        if s in baseline and math.isfinite(errors[s]) and math.isfinite(baseline[s])
+    )
+    return (
+        np.array([errors[s] for s in seeds], float),
+        np.array([baseline[s] for s in seeds], float),
+    )
 
 
 def paired_wins(errors: np.ndarray, baseline: np.ndarray) -> tuple[int, int]:
