@@ -368,6 +368,9 @@ class _Flight:
             self.settle_sensor()
             if on_armed is not None:
                 on_armed("launch: the simulated glider leaves the launcher")
+            # from the launch too: taken before the sensor settled (up to 1 s waiting on the
+            # pty), the first tick found that time flown and the world stepped it at once
+            t0_wall = time.perf_counter()
         self.heard_before_launch()
         k = 0
         self.t0_wall = t0_wall
