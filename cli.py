@@ -640,10 +640,17 @@ def compare(
 def validate_theory(
     out: Annotated[Path | None, typer.Option(help="Folder for figures and the log.")] = None,
     json_path: Annotated[Path | None, typer.Option("--json", help="Write the table.")] = None,
+    dt_ladder: Annotated[
+        bool,
+        typer.Option(
+            "--dt-ladder",
+            help="Add the open-loop perch at 10 ms down to 0.156 ms against the finest (minutes).",
+        ),
+    ] = False,
 ) -> None:
     """Wagner, steady thin airfoil, Theodorsen plunge/pitch, vortex pair, Kelvin, convergence."""
     check_json(json_path, folders={"--out": out})
-    result = _call(commands.validate_theory, out)
+    result = _call(commands.validate_theory, out, dt_ladder=dt_ladder)
     typer.echo(result.summary())
     if json_path is not None:
         write_json(json_path, result.to_json())

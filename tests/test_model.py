@@ -397,3 +397,24 @@ def test_the_wake_after_an_encounter_is_merged_back_without_a_lift_dip():
     assert count[60].max() > 250 and count[60][-1] == 60  # filled, then merged back
     assert (np.abs(lift[60] - lift[3000]) < 0.03 * np.abs(lift[3000])).all()
     assert abs((lift[60] - lift[3000]).sum() * dt) < 0.02
+
+
+def test_the_open_loop_perch_converges_in_dt_through_the_pull_up():
+    """`perch.yaml`'s open-loop flight at t = 0.5 s (the end of the pull-up, α ≈ 25°, before
+    the tumble): at 10 ms within the model-step issue's 5 cm and 0.1 rad of 0.625 ms
+    (measured: 3.3 cm, 0.004 rad; 0.3125 ms is 0.1 cm from 0.625 there). With the paper's
+    fixed shed offset the 10 ms flight is far off (measured: 14.7 cm, 0.16 rad), while at
+    0.625 ms it is 0.2 cm from the default's: both rules share the limit."""
+
+    from vpm_taichi.glider import THETA
+    from vpm_taichi.missions import load_mission
+    from vpm_taichi.validation import open_loop_states
+
+    m = load_mission("perch.yaml")
+    fine = open_loop_states(0.000625, (0.5,), m)[0, 0]
+    coarse = open_loop_states(0.01, (0.5,), m)[0, 0]
+    assert np.hypot(*(coarse[:2] - fine[:2])) < 0.05
+    assert abs(coarse[THETA] - fine[THETA]) < 0.1
+    fixed = m.model_copy(update={"model": m.model.model_copy(update={"shed_offset": "fixed"})})
+    paper = open_loop_states(0.01, (0.5,), fixed)[0, 0]
+    assert np.hypot(*(paper[:2] - fine[:2])) > 0.1

@@ -1753,15 +1753,16 @@ class TheoryReport:
         return [asdict(r) for r in self.report.rows]
 
 
-def validate_theory(out: Path | None = None) -> TheoryReport:
-    """Wagner, steady thin airfoil, Theodorsen plunge/pitch, vortex pair, Kelvin, convergence."""
+def validate_theory(out: Path | None = None, dt_ladder: bool = False) -> TheoryReport:
+    """Wagner, steady thin airfoil, Theodorsen plunge/pitch, vortex pair, Kelvin, convergence;
+    with `dt_ladder` the open-loop perch's Δt ladder too (`validation.dt_ladder`)."""
     check_output("--out", out, folder=True)
     from . import runtime
 
     runtime.init("cpu", "f64")
     from . import figures, recording, validation
 
-    rep = validation.run_theory()
+    rep = validation.run_theory(ladder=dt_ladder)
     out_dir = out or LOG_DIR / f"validate-{run_stamp()}"
     try:
         figs = figures.theory_figures(rep, out_dir, "theory")

@@ -247,6 +247,69 @@ def open_loop_perch(
     return state.glider.mean(axis=0)
 
 
+#: The Δt ladder of the open-loop perch (`vpm validate theory --dt-ladder`): its states at
+#: the end of the pull-up (t = 0.5 s, α ≈ 25°) and at the end (0.77 s, after the tumble),
+#: each step against the finest; each state the mean over 9 launch speeds within ±2 mm/s
+#: (below ~1 ms one flight's end is ill-conditioned: ±2 mm/s moved it by 9 cm at 0.3125 ms).
+LADDER_DT = (0.01, 0.005, 0.0025, 0.00125, 0.000625, 0.0003125, 0.00015625)
+LADDER_TIMES = (0.5, 0.77)
+LADDER_LAUNCH = tuple(np.linspace(-0.002, 0.002, 9))
+
+
+def open_loop_states(
+    dt: float,
+    times: tuple[float, ...],
+    mission: Mission | None = None,
+    launch: tuple[float, ...] = (0.0,),
+) -> np.ndarray:
+    """The open-loop perch without a ring (N_w,max scaled with 1/Δt), flown from the
+    mission's initial state with ẋ₀ changed by each of `launch` [m/s]: the glider states at
+    `times` [s], (len(launch), len(times), 7)."""
+    m = mission or load_mission("perch.yaml")
+    sim = Simulator(m.glider.params(), replace(m.model.params(), max_wake=_wake_for(dt)), dt)
+    steps = int(round(max(times) / dt))
+    u = elevator_rates(m.simulation.elevator_rate_schedule, steps, dt)
+    x0 = np.tile(np.asarray(m.simulation.initial_state, float), (len(launch), 1))
+    x0[:, XDOT] += np.asarray(launch, float)
+    traj = sim.rollout(sim.initial_state(x0), u).traj
+    return traj[:, [int(round(t / dt)) for t in times]]
+
+
+def dt_ladder(rep: TheoryReport, mission: Mission | None = None) -> None:
+    """The open-loop perch at each `LADDER_DT` against the finest, at each of `LADDER_TIMES`,
+    reported against the model-step issue's targets (5 cm, 0.1 rad), which the issue sets
+    against 2.5 ms only (`convergence_in_dt`)."""
+    runs = {dt: open_loop_states(dt, LADDER_TIMES, mission, LADDER_LAUNCH) for dt in LADDER_DT}
+    finest = LADDER_DT[-1]
+    for i, t in enumerate(LADDER_TIMES):
+        ref = runs[finest][:, i].mean(axis=0)
+        case = f"Δt ladder, open-loop perch at t = {t:g} s, mean over 9 launches ±2 mm/s"
+        for dt in LADDER_DT[:-1]:
+            s, spread = runs[dt][:, i].mean(axis=0), runs[dt][:, i].std(axis=0)
+            against = f"{dt * 1000:g} vs {finest * 1000:g} ms"
+            rep.add(
+                case,
+                f"position, {against} [m]",
+                s[X],
+                ref[X],
+                float(np.hypot(*(s[:2] - ref[:2]))),
+                0.05,
+                f"x, z = ({s[X]:.3f}, {s[Z]:.3f}) vs ({ref[X]:.3f}, {ref[Z]:.3f}) m;"
+                f" launches' spread x, z ± {spread[X] * 100:.1f}, {spread[Z] * 100:.1f} cm",
+                gate=False,
+            )
+            rep.add(
+                case,
+                f"pitch, {against} [rad]",
+                s[THETA],
+                ref[THETA],
+                float(s[THETA] - ref[THETA]),
+                0.1,
+                f"launches' spread ± {spread[THETA]:.3f} rad",
+                gate=False,
+            )
+
+
 def _inject_at(sim: Simulator, state, ring: Ring, offsets: np.ndarray) -> None:
     """Inject `ring` into every instance, instance i's moved by offsets[i] along x."""
     free = state.disturbance_active[0] == 0
@@ -359,8 +422,11 @@ def convergence_in_dt(rep: TheoryReport, mission: Mission | None = None) -> None
             )
 
 
-def run_theory(glider: GliderParams | None = None, quick: bool = False) -> TheoryReport:
-    """All classical cases (f64 expected). `quick` keeps one k per motion (for tests)."""
+def run_theory(
+    glider: GliderParams | None = None, quick: bool = False, ladder: bool = False
+) -> TheoryReport:
+    """All classical cases (f64 expected). `quick` keeps one k per motion (for tests);
+    `ladder` adds the open-loop perch's Δt ladder (`dt_ladder`, minutes)."""
     g = glider or GliderParams()
     rep = TheoryReport()
     # Wagner (impulsive start at α = 5°) and the steady limit.
@@ -508,4 +574,6 @@ def run_theory(glider: GliderParams | None = None, quick: bool = False) -> Theor
     operating_point(rep, g)
     if not quick:
         convergence_in_dt(rep)
+    if ladder:
+        dt_ladder(rep)
     return rep
