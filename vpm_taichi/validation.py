@@ -9,7 +9,9 @@ Wagner and Theodorsen at the planner's U·Δt/c = 0.47 (7 m/s, 10 ms) and at 0.2
 default model; the Δt-convergence rows compare the glider's own flights (the open-loop perch,
 with and without a ring) and a ring's impulse on a prescribed plate at 10, 5 and 2.5 ms; with
 a ring, as the mean over 9 aims within ±2 cm (`RING_AIMS`: one encounter is ill-conditioned
-in the aim, the mean is a smooth functional of it). Rows marked `gate=False` are measured
+in the aim, the mean is a smooth functional of it). `--dt-ladder` adds the open-loop perch
+from 10 ms down to 0.156 ms against the finest (`dt_ladder`): the model's Δt → 0 limit
+against which 2.5 ms is only a nearer step. Rows marked `gate=False` are measured
 against the issue's target but do not fail the command (targets this model does not meet yet,
 or the paper's pair in free flight, which the issue only asks to report: README).
 """
@@ -282,7 +284,7 @@ def dt_ladder(rep: TheoryReport, mission: Mission | None = None) -> None:
     runs = {dt: open_loop_states(dt, LADDER_TIMES, mission, LADDER_LAUNCH) for dt in LADDER_DT}
     finest = LADDER_DT[-1]
     for i, t in enumerate(LADDER_TIMES):
-        ref = runs[finest][:, i].mean(axis=0)
+        ref, ref_spread = runs[finest][:, i].mean(axis=0), runs[finest][:, i].std(axis=0)
         case = f"Δt ladder, open-loop perch at t = {t:g} s, mean over 9 launches ±2 mm/s"
         for dt in LADDER_DT[:-1]:
             s, spread = runs[dt][:, i].mean(axis=0), runs[dt][:, i].std(axis=0)
@@ -295,7 +297,8 @@ def dt_ladder(rep: TheoryReport, mission: Mission | None = None) -> None:
                 float(np.hypot(*(s[:2] - ref[:2]))),
                 0.05,
                 f"x, z = ({s[X]:.3f}, {s[Z]:.3f}) vs ({ref[X]:.3f}, {ref[Z]:.3f}) m;"
-                f" launches' spread x, z ± {spread[X] * 100:.1f}, {spread[Z] * 100:.1f} cm",
+                f" launches' spread x, z ± {spread[X] * 100:.1f}, {spread[Z] * 100:.1f} cm"
+                f" (the finest's ± {ref_spread[X] * 100:.1f}, {ref_spread[Z] * 100:.1f})",
                 gate=False,
             )
             rep.add(
@@ -305,7 +308,8 @@ def dt_ladder(rep: TheoryReport, mission: Mission | None = None) -> None:
                 ref[THETA],
                 float(s[THETA] - ref[THETA]),
                 0.1,
-                f"launches' spread ± {spread[THETA]:.3f} rad",
+                f"launches' spread ± {spread[THETA]:.3f} rad"
+                f" (the finest's ± {ref_spread[THETA]:.3f})",
                 gate=False,
             )
 
