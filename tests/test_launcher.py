@@ -1,6 +1,7 @@
 """Arming on the launcher (`flight._wait_for_launch`) with the hardware mocked at its
 interfaces: a backend with `motioncapture`'s interface (waitForNextFrame(), rigidBodies)
-moving a glider, and pyserial's loop:// carrying the relay's real PRESSURE frames."""
+moving a glider, and pyserial's loop:// carrying the relay's real PRESSURE and STATUS
+frames."""
 
 import threading
 import time
@@ -12,6 +13,7 @@ from vpm_taichi import flight
 from vpm_taichi.controller import ControllerConfig
 from vpm_taichi.estimator import StateEstimator
 from vpm_taichi.hardware import (
+    CONFIG_TRIES,
     HardwareError,
     MocapClient,
     MocapConfig,
@@ -19,7 +21,7 @@ from vpm_taichi.hardware import (
     RelayConfig,
     RelayLink,
 )
-from vpm_taichi.protocol import encode_pressure
+from vpm_taichi.protocol import encode_pressure, encode_status
 
 RATE = 120.0
 
@@ -29,15 +31,28 @@ class Launcher:
     `launch_at` with 30 m/s² (None: never), one frame `glitch` displaced by `jump` in x; it
     ends after `frames` frames (the reader then reports the stream lost). Each frame the
     relay sends a pressure reading on `port` (unless `relay_quiet`). The first `carried`
-    frames see it far outside the safety box, carried in."""
+    frames see it far outside the safety box, carried in. Every 12th frame (100 ms) the relay
+    sends STATUS, saying it took CONFIG once `link` has sent it `takes_config` times (the
+    ones before lost on the wire; None: never)."""
 
     def __init__(
-        self, port, x_rest=0.0, launch_at=None, glitch=None, jump=0.0, frames=90, carried=0
+        self,
+        port,
+        x_rest=0.0,
+        launch_at=None,
+        glitch=None,
+        jump=0.0,
+        frames=90,
+        carried=0,
+        link=None,
+        takes_config=1,
     ):
         self.port, self.x_rest, self.launch_at, self.carried = port, x_rest, launch_at, carried
         self.glitch, self.jump, self.frames, self.n = glitch, jump, frames, 0
+        self.link, self.takes_config = link, takes_config
         self.relay_quiet = False
         self.rigidBodies = {}
+        self.armed_at: list[int] = []  # the frames at which the PC said "armed"
 
     def waitForNextFrame(self):
         time.sleep(1.0 / RATE)
@@ -53,6 +68,9 @@ class Launcher:
         self.rigidBodies = {"glider": SimpleNamespace(position=(x, 0.0, 0.0), rotation=rot)}
         if not self.relay_quiet:
             self.port.write(encode_pressure(100.0 + self.n, self.n & 0xFF))
+            if self.n % 12 == 0:
+                took = self.takes_config is not None and self.link.configs_sent >= self.takes_config
+                self.port.write(encode_status(self.n, 0, True, self.n & 0xFF, configured=took))
 
 
 def _arm(x_rest=0.0, launch_at=None, glitch=None, jump=0.0, frames=90, quiet_after=None, **kw):
@@ -60,9 +78,12 @@ def _arm(x_rest=0.0, launch_at=None, glitch=None, jump=0.0, frames=90, quiet_aft
     `before` s after the stream started (the PC planning meanwhile)."""
     cfg = ControllerConfig()
     port = serial.serial_for_url("loop://", timeout=0.01)
-    link = RelayLink(RelayConfig(port="loop://"), port=port)
+    link = RelayLink(RelayConfig(port="loop://", ready_timeout_s=1.0), port=port)
+    if (firmware := kw.pop("firmware", None)) is not None:
+        port.write(f"READY vpm-relay {firmware}\r\n".encode())
+        link.open()  # sends CONFIG
     before = kw.pop("before", 0.0)
-    backend = Launcher(port, x_rest, launch_at, glitch, jump, frames, **kw)
+    backend = Launcher(port, x_rest, launch_at, glitch, jump, frames, link=link, **kw)
     mocap = MocapClient(MocapConfig(system="mock"))
     mocap.attach(backend, timeout=1.0)
     est = StateEstimator(
@@ -72,7 +93,9 @@ def _arm(x_rest=0.0, launch_at=None, glitch=None, jump=0.0, frames=90, quiet_aft
     if quiet_after is not None:
         threading.Timer(quiet_after, lambda: setattr(backend, "relay_quiet", True)).start()
     try:
-        out = flight._wait_for_launch(mocap, est, cfg, link, PressureTrigger())
+        out = flight._wait_for_launch(
+            mocap, est, cfg, link, PressureTrigger(), lambda _: backend.armed_at.append(backend.n)
+        )
     except HardwareError as err:
         out = err
     mocap.close()
@@ -117,3 +140,26 @@ def test_poses_queued_while_the_pc_planned_are_dropped():
     second old). Here the glider was still carried in, outside the box, while it planned."""
     out, _ = _arm(launch_at=60, carried=30, before=0.4, frames=130)
     assert not isinstance(out, HardwareError), out
+
+
+def test_arming_waits_until_the_relay_says_it_took_config():
+    """Firmware 3 says in STATUS whether it took CONFIG. The first CONFIG lost on the wire:
+    unnoticed, its failsafe would hold 1500 µs and not the trim. The first report (frame 12)
+    says not taken, the link sends CONFIG again, the next (frame 24) says taken: armed."""
+    out, backend = _arm(launch_at=60, frames=150, firmware="3", takes_config=2)
+    assert not isinstance(out, HardwareError), out
+    assert backend.link.configs_sent == 2
+    assert len(backend.armed_at) == 1 and 24 <= backend.armed_at[0] < 36
+
+
+def test_a_relay_that_never_takes_config_is_refused_before_arming():
+    out, backend = _arm(launch_at=80, frames=150, firmware="3", takes_config=None)
+    assert isinstance(out, HardwareError) and "did not take CONFIG" in str(out)
+    assert backend.link.configs_sent == 1 + CONFIG_TRIES and backend.armed_at == []
+
+
+def test_firmware_that_cannot_say_it_took_config_arms_at_once():
+    """Firmware 2 takes CONFIG but its STATUS cannot say so (the flag reads 0)."""
+    out, backend = _arm(launch_at=40, firmware="2", takes_config=None)
+    assert not isinstance(out, HardwareError), out
+    assert len(backend.armed_at) == 1 and backend.armed_at[0] < 12  # before any STATUS

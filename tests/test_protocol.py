@@ -47,13 +47,15 @@ def test_frames_round_trip_through_garbage_and_split_reads():
         + encode_channels([1100, 1900, 1500], 1)
         + encode_pressure(-12.345, 2)
         + encode_status(10, 2, True, 3)
+        + encode_status(11, 2, False, 4, configured=True)
     )
     dec = FrameDecoder()
     frames = [f for i in range(0, len(stream), 3) for f in dec.feed(stream[i : i + 3])]
-    assert [f.kind for f in frames] == [CHANNELS, PRESSURE, 0x82]
+    assert [f.kind for f in frames] == [CHANNELS, PRESSURE, 0x82, 0x82]
     assert frames[0].channels() == [1100, 1900, 1500]
     assert frames[1].pressure() == pytest.approx(-12.345)
-    assert frames[2].status() == (10, 2, True)
+    assert frames[2].status() == (10, 2, True, False)
+    assert frames[3].status() == (11, 2, False, True)
     assert dec.corrupted == 0 and dec.skipped == 9
 
 
@@ -249,7 +251,7 @@ def test_fuzz_any_crc_valid_frame_is_handled_by_the_link(frames):
         (k == PRESSURE and len(p) != 4) or (k == STATUS and len(p) != 5) for k, p in frames
     )
     assert link.take_reports() == [
-        struct.unpack("<HHB", p)[:2] + (bool(p[4]),)
+        struct.unpack("<HHB", p)[:2] + (bool(p[4] & 1), bool(p[4] & 2))
         for k, p in frames
         if k == STATUS and len(p) == 5
     ]

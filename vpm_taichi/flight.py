@@ -488,7 +488,7 @@ class _Flight:
                 if self.condition == "compensated" and self.detected is not None:
                     self.nmpc.inject_ring(self.detected, t)
                     log.injected_t, self.event = t, "ring"
-        log.relay += [(t, *report) for report in self.link.take_reports()]
+        log.relay += [(t, r.good, r.bad, r.failsafe) for r in self.link.take_reports()]
         if (
             self.condition == ORACLE
             and world.ring is not None
@@ -646,21 +646,25 @@ def _wait_for_launch(
     frames (the launch, t = 0), those frames (t, x, z, θ) and the readings (t, p), all on
     the mocap's clock.
 
+    It arms only once the relay has said it took CONFIG (`RelayLink.config_confirmed`).
+
     HardwareError for a pose that is not finite (a NaN ẋ would never exceed it: armed for
     ever), a pose outside the safety box (the flight would abort on its first frame, in the
-    air), or a relay gone silent."""
+    air), a relay gone silent, or one that does not take CONFIG."""
     first = None
     link.discard_input()  # the readings queued while the PC planned are stale
     mocap.discard_queued()  # and so are the poses
     readings: list[tuple[float, float]] = []
     launch: list[tuple] = []  # the frames in a row over the launch speed
     x0, x1, z0, z1 = cfg.safety_box
+    configured = False
     while True:
         pose = mocap.next_pose(timeout=max(cfg.stale_mocap_s, 1.0))
         for p in link.pressures():
             trigger.update(pose.t, p)
             readings.append((pose.t, p))
         _check_relay(link)
+        configured = configured or link.config_confirmed(link.take_reports())
         where = _pose(pose.x, pose.z, pose.theta)
         if not all(math.isfinite(v) for v in (pose.x, pose.z, pose.theta)):
             raise HardwareError(f"mocap pose not finite on the launcher: {where}")
@@ -670,6 +674,8 @@ def _wait_for_launch(
                 f"launcher ({where}): widen it, or check that the mocap's origin is the mission's"
             )
         if first is None:
+            if not configured:
+                continue
             if on_armed is not None:
                 on_armed(
                     f"armed: tracking the glider at {where}; launch it now (flight starts "

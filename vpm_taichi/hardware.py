@@ -28,6 +28,7 @@ from .protocol import (
     Frame,
     FrameDecoder,
     ProtocolError,
+    Status,
     encode_channels,
     encode_config,
 )
@@ -35,6 +36,11 @@ from .protocol import (
 
 class HardwareError(RuntimeError):
     """A hardware problem; str() is the one-line message for the user."""
+
+
+#: STATUS reports (one per 100 ms) that may say CONFIG was not taken, each answered by CONFIG
+#: again, before arming is refused.
+CONFIG_TRIES = 3
 
 
 @dataclass(frozen=True)
@@ -84,8 +90,11 @@ class RelayLink:
         self.sent = 0
         self.malformed = 0  # CRC-valid frames whose payload does not fit their type
         self._pending: list[Frame] = []
-        self._reports: list[tuple[int, int, bool]] = []  # STATUS frames not yet taken
+        self._reports: list[Status] = []  # STATUS frames not yet taken
         self._heard = time.monotonic()  # when the relay last sent a frame
+        self.firmware: str | None = None  # the version its READY line gave
+        self.configs_sent = 0
+        self._config_refusals = 0  # STATUS reports that said CONFIG was not taken
 
     def open(self) -> None:
         """Open the port and wait for the relay's READY line."""
@@ -122,6 +131,7 @@ class RelayLink:
     def _check_version(self, version: str) -> None:
         """Firmware 1 ignores CONFIG: its failsafe holds 1500 µs and clamps to [1000, 2000],
         which only a calibration with those values can fly with."""
+        self.firmware = version
         cal = self.config.calibration
         if version == "1" and (cal.neutral_us, cal.min_us, cal.max_us) != (1500, 1000, 2000):
             raise HardwareError(
@@ -135,6 +145,31 @@ class RelayLink:
         cal = self.config.calibration
         self._write(encode_config(cal.neutral_us, cal.min_us, cal.max_us, self.seq))
         self.seq = (self.seq + 1) & 0xFF
+        self.configs_sent += 1
+
+    @property
+    def confirms_config(self) -> bool:
+        """Whether the relay's STATUS says when it took CONFIG (firmware 3 on)."""
+        return self.firmware not in (None, "1", "2")
+
+    def config_confirmed(self, reports: list[Status]) -> bool:
+        """Whether the relay has said it took CONFIG, from the STATUS `reports` since the last
+        call (True for firmware that cannot say). A CONFIG lost on the wire would leave the
+        failsafe at 1500 µs and the clamp at [1000, 2000]: each report that says it was not
+        taken sends it again, and after `CONFIG_TRIES` of them it is a HardwareError."""
+        if not self.confirms_config or any(r.configured for r in reports):
+            return True
+        if reports:
+            self._config_refusals += 1
+            if self._config_refusals > CONFIG_TRIES:
+                cal = self.config.calibration
+                raise HardwareError(
+                    f"serial port {self.config.port}: the relay did not take CONFIG (sent "
+                    f"{self.configs_sent} times): its failsafe would hold 1500 µs, not "
+                    f"neutral_us {cal.neutral_us}"
+                )
+            self._configure()
+        return False
 
     def _write(self, data: bytes) -> None:
         for attempt in range(2):
@@ -226,9 +261,9 @@ class RelayLink:
                 return out
             time.sleep(0.0002)
 
-    def take_reports(self) -> list[tuple[int, int, bool]]:
-        """The relay's STATUS reports (good frames, bad frames, failsafe on) that arrived with
-        the readings since the last call; the relay sends one every 100 ms."""
+    def take_reports(self) -> list[Status]:
+        """The relay's STATUS reports that arrived with the readings since the last call; the
+        relay sends one every 100 ms."""
         reports, self._reports = self._reports, []
         return reports
 

@@ -7,13 +7,15 @@ PC → relay:   CHANNELS (0x01): len/2 × uint16 LE pulse widths [µs], channel 
               CONFIG (0x02): uint16 neutral, min, max [µs], sent once after READY: the
               relay's failsafe neutral and clamp (taken if 1000 ≤ min ≤ neutral ≤ max ≤ 2000).
 relay → PC:   PRESSURE (0x81): int32 LE [mPa];  STATUS (0x82): uint16 good, uint16 bad,
-              uint8 failsafe (neutral held after 100 ms without a valid frame).
+              uint8 flags: bit 0 failsafe (neutral held after 100 ms without a valid frame),
+              bit 1 configured (a CONFIG taken since the relay booted; firmware 3 on).
 """
 
 from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
+from typing import NamedTuple
 
 SYNC = b"\xa5\x5a"
 MAX_PAYLOAD = 32
@@ -56,8 +58,20 @@ def encode_pressure(pascal: float, seq: int) -> bytes:
     return encode(PRESSURE, seq, struct.pack("<i", mpa))
 
 
-def encode_status(good: int, bad: int, failsafe: bool, seq: int) -> bytes:
-    return encode(STATUS, seq, struct.pack("<HHB", good & 0xFFFF, bad & 0xFFFF, failsafe))
+def encode_status(good: int, bad: int, failsafe: bool, seq: int, configured: bool = False) -> bytes:
+    flags = int(bool(failsafe)) | (2 if configured else 0)
+    return encode(STATUS, seq, struct.pack("<HHB", good & 0xFFFF, bad & 0xFFFF, flags))
+
+
+class Status(NamedTuple):
+    """A STATUS report: frames the relay decoded (good) and dropped (bad), whether its
+    failsafe holds neutral, and whether it has taken a CONFIG since it booted (firmware 3;
+    earlier firmware sends 0 there)."""
+
+    good: int
+    bad: int
+    failsafe: bool
+    configured: bool
 
 
 class ProtocolError(ValueError):
@@ -84,11 +98,11 @@ class Frame:
             raise ProtocolError(f"PRESSURE frame of {len(self.payload)} bytes: need 4")
         return struct.unpack("<i", self.payload)[0] / 1000.0
 
-    def status(self) -> tuple[int, int, bool]:
+    def status(self) -> Status:
         if len(self.payload) != 5:
             raise ProtocolError(f"STATUS frame of {len(self.payload)} bytes: need 5")
-        good, bad, fs = struct.unpack("<HHB", self.payload)
-        return good, bad, bool(fs)
+        good, bad, flags = struct.unpack("<HHB", self.payload)
+        return Status(good, bad, bool(flags & 1), bool(flags & 2))
 
 
 class FrameDecoder:

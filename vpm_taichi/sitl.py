@@ -25,7 +25,14 @@ from . import numpy_model
 from .glider import PHI, THETA, THETADOT, XDOT, ZDOT, GliderParams, X, Z
 from .hardware import ElevatorCalibration
 from .model import Ring, VPMParams, pair_positions, ring_pair
-from .protocol import CHANNELS, FrameDecoder, ProtocolError, encode_pressure, encode_status
+from .protocol import (
+    CHANNELS,
+    CONFIG,
+    FrameDecoder,
+    ProtocolError,
+    encode_pressure,
+    encode_status,
+)
 from .rollout import BatchState, Simulator
 
 
@@ -91,6 +98,7 @@ class SimRelay:
         self.readings = 0  # PRESSURE frames sent
         self.last_seq: int | None = None
         self.seq = 0
+        self.configured = False  # a CONFIG frame read (its STATUS says so, as firmware 3's)
         self._closed = threading.Event()
 
     def announce(self, period: float = 0.05, timeout: float = 10.0) -> None:
@@ -128,6 +136,7 @@ class SimRelay:
                 time.sleep(0.0002)
                 continue
             for f in self.decoder.feed(data):
+                self.configured = self.configured or f.kind == CONFIG
                 if f.kind != CHANNELS or f.seq == self.last_seq:  # resent after a timeout
                     continue
                 self.last_seq = f.seq
@@ -179,7 +188,9 @@ class SimRelay:
         if self.readings % STATUS_EVERY == 0:
             last = self.act_t[-1] - self.latency if self.act_t else None  # received then
             failsafe = last is None or last > t or t - last > FAILSAFE_S
-            data += encode_status(self.frames, self.decoder.corrupted, failsafe, self.seq)
+            data += encode_status(
+                self.frames, self.decoder.corrupted, failsafe, self.seq, self.configured
+            )
             self.seq = (self.seq + 1) & 0xFF
         os.write(self.master, data)
 

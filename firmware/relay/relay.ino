@@ -42,7 +42,7 @@ void setup() {
   build_schedule();
   TCCR1A = 0; TCCR1B = _BV(WGM12) | _BV(CS11); OCR1A = 1000; TIMSK1 = _BV(OCIE1A);
   Serial.begin(BAUD);
-  Serial.println("READY vpm-relay 2");  // 2: takes CONFIG
+  Serial.println("READY vpm-relay 3");  // 2: takes CONFIG; 3: says so in STATUS
 }
 
 void loop() {
@@ -58,7 +58,7 @@ void loop() {
     send_frame(relay::T_PRESSURE, (const uint8_t*)&mpa, 4);
     uint8_t st[5] = {(uint8_t)(g_relay.parser.good & 0xFF), (uint8_t)(g_relay.parser.good >> 8),
                      (uint8_t)(g_relay.parser.bad & 0xFF), (uint8_t)(g_relay.parser.bad >> 8),
-                     (uint8_t)g_relay.failsafe(now)};
+                     g_relay.status_flags(now)};
     if (++readings >= 10) { readings = 0; send_frame(relay::T_STATUS, st, 5); }
   }
 }

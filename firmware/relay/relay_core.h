@@ -149,6 +149,10 @@ struct Relay {
     ++applied;
   }
   void tick(uint32_t now_ms) { if (failsafe(now_ms)) neutral(); }
+  // STATUS flags: bit 0 failsafe, bit 1 a CONFIG taken since boot (the PC arms only then).
+  uint8_t status_flags(uint32_t now_ms) const {
+    return (uint8_t)((failsafe(now_ms) ? 1 : 0) | (configured ? 2 : 0));
+  }
 };
 
 // Encode a frame into out (needs 7 + len bytes); returns its length.

@@ -132,20 +132,27 @@ int main(int argc, char** argv) {
     ++tests;
     relay::Relay r;
     uint8_t buf[64];
+    CHECK(r.status_flags(0) == 1);  // failsafe, not configured
     const uint8_t cfg[6] = {0x18, 0x06, 0x4c, 0x04, 0x08, 0x07};  // 1560, 1100, 1800
     uint8_t n = relay::encode(relay::T_CONFIG, 1, cfg, 6, buf);
     for (uint8_t i = 0; i < n; ++i) r.on_byte(buf[i], 0);
     CHECK(r.configured == 1 && r.ch[1] == 1560 && r.ch[5] == 1560);
+    CHECK(r.status_flags(0) == 3);  // failsafe (no CHANNELS yet), configured
     uint16_t ch[2] = {900, 1900};
     n = frame_of(ch, 2, buf);
     for (uint8_t i = 0; i < n; ++i) r.on_byte(buf[i], 10);
     CHECK(r.ch[0] == 1100 && r.ch[1] == 1800);
+    CHECK(r.status_flags(20) == 2);  // commanded, configured
     r.tick(200);  // no frame for 190 ms: the trimmed neutral, not 1500
     CHECK(r.failsafe(200) && r.ch[1] == 1560);
     const uint8_t wide[6] = {0xdc, 0x05, 0xf4, 0x01, 0xc4, 0x09};  // 1500, 500, 2500
     n = relay::encode(relay::T_CONFIG, 2, wide, 6, buf);
     for (uint8_t i = 0; i < n; ++i) r.on_byte(buf[i], 210);
     CHECK(r.configured == 1 && r.ppm.min_us == 1100 && r.ch[1] == 1560);
+    relay::Relay fresh;  // a refused CONFIG alone: STATUS does not say configured
+    n = relay::encode(relay::T_CONFIG, 3, wide, 6, buf);
+    for (uint8_t i = 0; i < n; ++i) fresh.on_byte(buf[i], 0);
+    CHECK(fresh.configured == 0 && fresh.status_flags(0) == 1);
   }
   std::printf("firmware: %d test groups, %d failed checks\n", tests, failures);
   return failures ? 1 : 0;
