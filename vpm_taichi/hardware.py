@@ -38,9 +38,11 @@ class HardwareError(RuntimeError):
     """A hardware problem; str() is the one-line message for the user."""
 
 
-#: STATUS reports (one per 100 ms) that may say CONFIG was not taken, each answered by CONFIG
-#: again, before arming is refused.
+#: The relay's STATUS reports (one per 100 ms) that may say CONFIG was not taken before
+#: arming is refused (CONFIG is sent again after each but the last), and how long arming
+#: waits for a report that says it was taken.
 CONFIG_TRIES = 3
+CONFIG_WAIT_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -95,6 +97,7 @@ class RelayLink:
         self.firmware: str | None = None  # the version its READY line gave
         self.configs_sent = 0
         self._config_refusals = 0  # STATUS reports that said CONFIG was not taken
+        self._config_wait_from: float | None = None
 
     def open(self) -> None:
         """Open the port and wait for the relay's READY line."""
@@ -150,24 +153,36 @@ class RelayLink:
     @property
     def confirms_config(self) -> bool:
         """Whether the relay's STATUS says when it took CONFIG (firmware 3 on)."""
-        return self.firmware not in (None, "1", "2")
+        try:
+            return int(self.firmware or "") >= 3
+        except ValueError:
+            return False
 
     def config_confirmed(self, reports: list[Status]) -> bool:
         """Whether the relay has said it took CONFIG, from the STATUS `reports` since the last
         call (True for firmware that cannot say). A CONFIG lost on the wire would leave the
-        failsafe at 1500 µs and the clamp at [1000, 2000]: each report that says it was not
-        taken sends it again, and after `CONFIG_TRIES` of them it is a HardwareError."""
+        failsafe at 1500 µs and the clamp at [1000, 2000]: reports that say it was not taken
+        send it again, and `CONFIG_TRIES` of them, or none that says so within
+        `CONFIG_WAIT_S` of the first call, are a HardwareError."""
         if not self.confirms_config or any(r.configured for r in reports):
             return True
+        now = time.monotonic()
+        if self._config_wait_from is None:
+            self._config_wait_from = now
+        self._config_refusals += len(reports)
+        port = self.config.port
+        if self._config_refusals >= CONFIG_TRIES:
+            raise HardwareError(
+                f"serial port {port}: the relay did not take CONFIG (sent {self.configs_sent} "
+                f"times): its failsafe would hold 1500 µs, not neutral_us "
+                f"{self.config.calibration.neutral_us}"
+            )
+        if now - self._config_wait_from > CONFIG_WAIT_S:
+            raise HardwareError(
+                f"serial port {port}: no STATUS report from the relay in {CONFIG_WAIT_S:g} s to "
+                "say it took CONFIG (it sends one every 100 ms)"
+            )
         if reports:
-            self._config_refusals += 1
-            if self._config_refusals > CONFIG_TRIES:
-                cal = self.config.calibration
-                raise HardwareError(
-                    f"serial port {self.config.port}: the relay did not take CONFIG (sent "
-                    f"{self.configs_sent} times): its failsafe would hold 1500 µs, not "
-                    f"neutral_us {cal.neutral_us}"
-                )
             self._configure()
         return False
 

@@ -4,8 +4,9 @@ Frame: 0xA5 0x5A | type | seq | len | payload (len ≤ 32) | CRC-16/CCITT-FALSE 
 type..payload, little-endian. After a reset the relay prints the line ``READY vpm-relay <v>``.
 
 PC → relay:   CHANNELS (0x01): len/2 × uint16 LE pulse widths [µs], channel 1 first.
-              CONFIG (0x02): uint16 neutral, min, max [µs], sent once after READY: the
-              relay's failsafe neutral and clamp (taken if 1000 ≤ min ≤ neutral ≤ max ≤ 2000).
+              CONFIG (0x02): uint16 neutral, min, max [µs], sent after READY (and again
+              until STATUS says it was taken): the relay's failsafe neutral and clamp
+              (taken if 1000 ≤ min ≤ neutral ≤ max ≤ 2000).
 relay → PC:   PRESSURE (0x81): int32 LE [mPa];  STATUS (0x82): uint16 good, uint16 bad,
               uint8 flags: bit 0 failsafe (neutral held after 100 ms without a valid frame),
               bit 1 configured (a CONFIG taken since the relay booted; firmware 3 on).

@@ -224,6 +224,16 @@ def _wake_for(dt: float) -> int:
     return int(round(60 * 0.01 / dt))
 
 
+def _open_loop(dt: float, duration: float, mission: Mission | None, n: int):
+    """(simulator with N_w,max scaled with 1/Δt, the mission's elevator schedule over
+    `duration`, n instances at the mission's initial state) of the open-loop perch."""
+    m = mission or load_mission("perch.yaml")
+    sim = Simulator(m.glider.params(), replace(m.model.params(), max_wake=_wake_for(dt)), dt)
+    u = elevator_rates(m.simulation.elevator_rate_schedule, int(round(duration / dt)), dt)
+    x0 = np.tile(np.asarray(m.simulation.initial_state, float), (n, 1))
+    return sim, u, sim.initial_state(x0)
+
+
 def open_loop_perch(
     dt: float,
     ring: Ring | None = None,
@@ -233,14 +243,8 @@ def open_loop_perch(
     """The open-loop perch (the mission's elevator schedule, 0.77 s) at Δt with N_w,max
     scaled; the ring fired at the disturbance's inject time. Returns the final glider state,
     or with `aims` (and a ring) the mean final state over the ring moved by each along x."""
-    m = mission or load_mission("perch.yaml")
-    g = m.glider.params()
-    sim = Simulator(g, replace(m.model.params(), max_wake=_wake_for(dt)), dt)
-    steps = int(round(0.77 / dt))
-    u = elevator_rates(m.simulation.elevator_rate_schedule, steps, dt)
     offsets = np.zeros(1) if aims is None or ring is None else np.asarray(aims, float)
-    x0 = np.asarray(m.simulation.initial_state, float)
-    state = sim.initial_state(np.repeat(x0[None], len(offsets), axis=0))
+    sim, u, state = _open_loop(dt, 0.77, mission, len(offsets))
     k0 = int(round(0.05 / dt))
     sim.rollout(state, u[:k0])
     if ring is not None:
@@ -267,13 +271,9 @@ def open_loop_states(
     """The open-loop perch without a ring (N_w,max scaled with 1/Δt), flown from the
     mission's initial state with ẋ₀ changed by each of `launch` [m/s]: the glider states at
     `times` [s], (len(launch), len(times), 7)."""
-    m = mission or load_mission("perch.yaml")
-    sim = Simulator(m.glider.params(), replace(m.model.params(), max_wake=_wake_for(dt)), dt)
-    steps = int(round(max(times) / dt))
-    u = elevator_rates(m.simulation.elevator_rate_schedule, steps, dt)
-    x0 = np.tile(np.asarray(m.simulation.initial_state, float), (len(launch), 1))
-    x0[:, XDOT] += np.asarray(launch, float)
-    traj = sim.rollout(sim.initial_state(x0), u).traj
+    sim, u, state = _open_loop(dt, max(times), mission, len(launch))
+    state.glider[:, XDOT] += np.asarray(launch, float)
+    traj = sim.rollout(state, u).traj
     return traj[:, [int(round(t / dt)) for t in times]]
 
 
