@@ -131,7 +131,8 @@ class FlightLog:
 
     def relay_failsafe_reports(self) -> int:
         """STATUS reports in flight with the relay's failsafe on: the transmitter held
-        neutral, not the controller's command (0 in SITL, whose relay sends none)."""
+        neutral, not the controller's command (in SITL too: its relay reports as the
+        firmware does)."""
         return sum(1 for t, _, _, on in self.relay if on and t >= 0.0)
 
     @property
