@@ -51,13 +51,9 @@ def test_accelerations_match_drake(xg, u):
     res = sim.rollout(sim.initial_state(xg), np.array([u]))
     nxt = res.traj[0, 1]
     acc = (nxt[[4, 5, 6]] - xg[[4, 5, 6]]) / dt
-    # The continuous dynamics with the elevator at its mid-step angle.
-    mid = xg.copy()
-    mid[3] += 0.5 * u * dt
-    np.testing.assert_allclose(acc, drake_dynamics(mid, u, GLIDER), rtol=1e-9, atol=1e-9)
-    # Positions advance with the step's mean velocity, φ with the rate.
-    mean_v = 0.5 * (xg[[4, 5, 6]] + nxt[[4, 5, 6]])
-    np.testing.assert_allclose(nxt[[0, 1, 2]], xg[[0, 1, 2]] + dt * mean_v, atol=1e-12)
+    np.testing.assert_allclose(acc, drake_dynamics(xg, u, GLIDER), rtol=1e-9, atol=1e-9)
+    # Symplectic Euler: positions advance with the new velocities, φ with the rate.
+    np.testing.assert_allclose(nxt[[0, 1, 2]], xg[[0, 1, 2]] + dt * nxt[[4, 5, 6]], atol=1e-12)
     assert nxt[3] == pytest.approx(xg[3] + u * dt)
 
 

@@ -140,9 +140,9 @@ def test_at_planner_step_kernel_differs_from_reference_only_by_roundoff_sensitiv
     """At Δt = 0.01 s, with the paper's pair blowing on the wing, the reference perturbed by
     1e-15 m/s in ẋ₀ drifts from itself in 100 steps; the kernel stays within that envelope
     (10×). The kernel's Woodbury-corrected solve meets the reference's direct one. Compared
-    over 20 steps: resolved in sub-steps, the encounter amplifies 1e-15 to ~1e-6 m by the
-    time the wake is compacted (step 21), and the near wake it leaves by ×100 in the next
-    three steps (1e-3 m at step 30, 0.1 m at 42; kernel and reference alike)."""
+    over 30 steps: resolved in sub-steps, the encounter amplifies 1e-15 to ~1e-7 m by the
+    time the wake is compacted (step 21), and the near wake it leaves by ×10 every ~4 steps
+    after (1e-5 m at step 30, 0.1 m at 48; kernel and reference alike)."""
     sim = Simulator(GliderParams(), VPMParams(max_wake=30), 0.01)
     x0, u = _flight(6, 100, seed=4)
     states = [sim.initial_state(x) for x in (x0, x0 + [0, 0, 0, 0, 1e-15, 0, 0], x0)]
@@ -152,9 +152,9 @@ def test_at_planner_step_kernel_differs_from_reference_only_by_roundoff_sensitiv
     nudged = numpy_model.rollout(sim, states[1], u)
     kernel = sim.rollout(states[2], u)
     assert np.abs(base.force).max() > 5.0  # the pair's gust: the flight alone stays under 3 N
-    envelope = np.abs(base.traj - nudged.traj)[:, :21].max()
+    envelope = np.abs(base.traj - nudged.traj)[:, :31].max()
     assert 1e-13 < envelope < 1e-4  # sensitive, yet far from diverged
-    assert np.abs(kernel.traj - base.traj)[:, :21].max() < 10 * envelope
+    assert np.abs(kernel.traj - base.traj)[:, :31].max() < 10 * envelope
 
 
 def test_kernel_matches_reference_for_prescribed_motion_and_flat_plate():

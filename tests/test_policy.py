@@ -94,7 +94,7 @@ def test_least_squares_recovers_a_known_linear_system_and_keeps_its_zeros():
         assert np.all(M[:, :, [X, Z]] == np.eye(NX)[None][:, :, [X, Z]])
         np.testing.assert_array_equal(M[:, PHI], np.eye(NX)[PHI][None].repeat(n, 0))
     assert np.all(model.B[:, PHI, 0] == DT)
-    np.testing.assert_allclose(model.A[:, X, XDOT], DT + 0.5 * DT**2 * model.a_hat[:, 0, 2])
+    np.testing.assert_allclose(model.A[:, X, XDOT], DT + DT**2 * model.a_hat[:, 0, 2])
     np.testing.assert_allclose(model.A[:, THETA, Z], 0.0, atol=0)
 
 

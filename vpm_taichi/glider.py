@@ -96,23 +96,17 @@ def clamp(v, lo, hi):
 
 @ti.func
 def glider_step(xg, u, wing_force, wing_moment, gp, dt):
-    """One glider step given the wing loads at the current state: velocities by Euler,
-    positions by the step's mean velocity, q' = q + Δt (v + v')/2, and the elevator's force at
-    its mid-step angle (φ + φ')/2.
+    """One symplectic-Euler step of the glider given the wing loads at the current state.
 
-    The wing loads are held over the step, so the mean-velocity positions make the step exact
-    for a constant load: at the planner's 10 ms this takes the held-load error out of x, z, θ
-    (README, the Δt ladder). wing_force: F_w [N] in world axes at the wing reference point;
-    wing_moment: M_w [N m] about it, nose-up positive. u is clamped to the rate limit and φ to
-    its range; the elevator's velocity uses the rate actually achieved. Returns the next x_g.
+    wing_force: F_w [N] in world axes at the wing reference point; wing_moment: M_w [N m]
+    about it, nose-up positive. u is clamped to the rate limit and φ to its range; the
+    elevator's velocity uses the rate actually achieved. Returns the next x_g.
     """
     rate = clamp(u, -gp.elevator_rate_max, gp.elevator_rate_max)
     phi_next = clamp(xg[PHI] + rate * dt, gp.elevator_min, gp.elevator_max)
     phidot = (phi_next - xg[PHI]) / dt
-    mid = xg
-    mid[PHI] = 0.5 * (xg[PHI] + phi_next)
-    ve, arm_e = elevator_kinematics(mid, phidot, gp.tail_arm, gp.elevator_arm)
-    fe = flat_plate_force(mid[THETA] + mid[PHI], ve, gp.elevator_area, gp.air_density)
+    ve, arm_e = elevator_kinematics(xg, phidot, gp.tail_arm, gp.elevator_arm)
+    fe = flat_plate_force(xg[THETA] + xg[PHI], ve, gp.elevator_area, gp.air_density)
     _, _, arm_w = wing_kinematics(xg, gp.wing_arm)
     acc = (wing_force + fe) / gp.mass - ti.Vector([0.0, gp.gravity])
     thetaddot = (cross2(arm_w, wing_force) + cross2(arm_e, fe) + wing_moment) / gp.inertia
@@ -120,8 +114,8 @@ def glider_step(xg, u, wing_force, wing_moment, gp, dt):
     out[XDOT] = xg[XDOT] + acc[0] * dt
     out[ZDOT] = xg[ZDOT] + acc[1] * dt
     out[THETADOT] = xg[THETADOT] + thetaddot * dt
-    out[X] = xg[X] + 0.5 * (xg[XDOT] + out[XDOT]) * dt
-    out[Z] = xg[Z] + 0.5 * (xg[ZDOT] + out[ZDOT]) * dt
-    out[THETA] = xg[THETA] + 0.5 * (xg[THETADOT] + out[THETADOT]) * dt
+    out[X] = xg[X] + out[XDOT] * dt
+    out[Z] = xg[Z] + out[ZDOT] * dt
+    out[THETA] = xg[THETA] + out[THETADOT] * dt
     out[PHI] = phi_next
     return out

@@ -170,13 +170,11 @@ def elevator_force(xg: np.ndarray, phidot: np.ndarray, gp: GliderParams):
 
 
 def glider_step(xg, u, wing_force, wing_moment, gp: GliderParams, dt: float) -> np.ndarray:
-    """Mean-velocity glider step (paper §III-B), as `glider.glider_step`, for (B, 7) states."""
+    """Symplectic-Euler glider step (paper §III-B), as `glider.glider_step`, for (B, 7) states."""
     rate = np.clip(u, -gp.elevator_rate_max, gp.elevator_rate_max)
     phi_next = np.clip(xg[:, PHI] + rate * dt, gp.elevator_min, gp.elevator_max)
     phidot = (phi_next - xg[:, PHI]) / dt
-    mid = xg.copy()
-    mid[:, PHI] = 0.5 * (xg[:, PHI] + phi_next)
-    fe, arm_e = elevator_force(mid, phidot, gp)
+    fe, arm_e = elevator_force(xg, phidot, gp)
     th = xg[:, THETA]
     arm_w = -gp.wing_arm * np.stack([np.cos(th), np.sin(th)], -1)
     acc = (wing_force + fe) / gp.mass - np.array([0.0, gp.gravity])
@@ -185,9 +183,9 @@ def glider_step(xg, u, wing_force, wing_moment, gp: GliderParams, dt: float) -> 
     out[:, XDOT] += acc[:, 0] * dt
     out[:, ZDOT] += acc[:, 1] * dt
     out[:, THETADOT] += thetaddot * dt
-    out[:, [X, Z, THETA]] += (
-        0.5 * (xg[:, [XDOT, ZDOT, THETADOT]] + out[:, [XDOT, ZDOT, THETADOT]]) * dt
-    )
+    out[:, X] += out[:, XDOT] * dt
+    out[:, Z] += out[:, ZDOT] * dt
+    out[:, THETA] += out[:, THETADOT] * dt
     out[:, PHI] = phi_next
     return out
 

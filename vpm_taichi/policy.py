@@ -1,15 +1,15 @@
 """Local tracking policy (paper §IV-B): a time-varying linear model of the 7 observable glider
 states fitted from perturbed rollouts, and discrete TVLQR on it.
 
-Structure of the linearization. The glider step (`glider.glider_step`) is
-v' = v + Δt a(θ, φ, ẋ, ż, θ̇, u; wake), q' = q + Δt (v + v')/2, φ' = φ + Δt u, with q = (x, z, θ),
+Structure of the linearization. The glider step is symplectic Euler (`glider.glider_step`):
+v' = v + Δt a(θ, φ, ẋ, ż, θ̇, u; wake), q' = q + Δt v', φ' = φ + Δt u, with q = (x, z, θ),
 v = (ẋ, ż, θ̇). The accelerations a do not depend on x or z (translation invariance, the
 wake moving along), so only their 3×5 block Â over (θ, φ, ẋ, ż, θ̇) and 3×1 block B̂ over
 u are unknown; every kinematic row is known exactly. (The block matrices printed in the paper
 are garbled: its A_k puts an identity on the positions.) With ∂a = Â δs + B̂ δu, s the five
 states above, the discrete model is
 
-    A_k = I + Δt E_φ + [Δt²/2 Â; 0; Δt Â] on the s columns,   B_k = Δt e_φ + [Δt²/2 B̂; 0; Δt B̂],
+    A_k = I + Δt E_φ + [Δt² Â; 0; Δt Â] on the s columns,   B_k = Δt e_φ + [Δt² B̂; 0; Δt B̂],
 
 rows ordered (x, z, θ | φ | ẋ, ż, θ̇). `fit_least_squares` estimates Â, B̂ per step from
 K rollouts (paper Eq. synthesis), `finite_difference` is the paper's baseline, and
@@ -52,13 +52,13 @@ def assemble(a_hat: np.ndarray, b_hat: np.ndarray, dt: float) -> tuple[np.ndarra
     A[:, PHI, PHI] = 1.0
     B[:, PHI, 0] = dt
     for i_v, i_q in zip(VELOCITIES, POSITIONS, strict=True):
-        A[:, i_q, i_v] += dt  # q' = q + Δt v + Δt²/2 a
+        A[:, i_q, i_v] += dt  # q' = q + Δt v + Δt² a
     for row, (i_v, i_q) in enumerate(zip(VELOCITIES, POSITIONS, strict=True)):
         for col, j in enumerate(ACC_INPUTS):
             A[:, i_v, j] += dt * a_hat[:, row, col]
-            A[:, i_q, j] += 0.5 * dt * dt * a_hat[:, row, col]
+            A[:, i_q, j] += dt * dt * a_hat[:, row, col]
         B[:, i_v, 0] += dt * b_hat[:, row, 0]
-        B[:, i_q, 0] += 0.5 * dt * dt * b_hat[:, row, 0]
+        B[:, i_q, 0] += dt * dt * b_hat[:, row, 0]
     return A, B
 
 
