@@ -52,8 +52,10 @@ def test_accelerations_match_drake(xg, u):
     nxt = res.traj[0, 1]
     acc = (nxt[[4, 5, 6]] - xg[[4, 5, 6]]) / dt
     np.testing.assert_allclose(acc, drake_dynamics(xg, u, GLIDER), rtol=1e-9, atol=1e-9)
-    # Symplectic Euler: positions advance with the new velocities, φ with the rate.
-    np.testing.assert_allclose(nxt[[0, 1, 2]], xg[[0, 1, 2]] + dt * nxt[[4, 5, 6]], atol=1e-12)
+    # x, z advance with the step's mean velocity, θ with the new one, φ with the rate.
+    mean_v = 0.5 * (xg[[4, 5]] + nxt[[4, 5]])
+    np.testing.assert_allclose(nxt[[0, 1]], xg[[0, 1]] + dt * mean_v, atol=1e-12)
+    assert nxt[2] == pytest.approx(xg[2] + dt * nxt[6], abs=1e-12)
     assert nxt[3] == pytest.approx(xg[3] + u * dt)
 
 

@@ -138,23 +138,27 @@ def test_the_wake_compaction_after_an_encounter_matches_the_reference():
 
 def test_at_planner_step_kernel_differs_from_reference_only_by_roundoff_sensitivity():
     """At Δt = 0.01 s, with the paper's pair blowing on the wing, the reference perturbed by
-    1e-15 m/s in ẋ₀ drifts from itself in 100 steps; the kernel stays within that envelope
-    (10×). The kernel's Woodbury-corrected solve meets the reference's direct one. Compared
-    over 30 steps: resolved in sub-steps, the encounter amplifies 1e-15 to ~1e-7 m by the
-    time the wake is compacted (step 21), and the near wake it leaves by ×10 every ~4 steps
-    after (1e-5 m at step 30, 0.1 m at 48; kernel and reference alike)."""
+    1e-15 m/s in ẋ₀, ż₀ or θ̇₀ drifts from itself within 30 steps; the kernel stays within
+    that envelope (10× its largest). The kernel's Woodbury-corrected solve meets the
+    reference's direct one. Resolved in sub-steps, the encounter amplifies 1e-15 to ~1e-7 m
+    by the time the wake is compacted (step 21), and the near wake it leaves by ×10 every
+    ~4 steps after (~1e-6 m at step 30, 0.1 m at 50; kernel and reference alike). One
+    direction alone is a noisy envelope: in chaos the kernel's difference over ẋ₀'s alone
+    ranged 0.4–10× along the flight."""
     sim = Simulator(GliderParams(), VPMParams(max_wake=30), 0.01)
     x0, u = _flight(6, 100, seed=4)
-    states = [sim.initial_state(x) for x in (x0, x0 + [0, 0, 0, 0, 1e-15, 0, 0], x0)]
-    for s in states:
+    u = u[:, :30]
+    nudges = [np.zeros(7)] + [1e-15 * np.eye(7)[i] for i in (4, 5, 6)]
+    states = [sim.initial_state(x0 + d) for d in nudges]
+    kernel_state = sim.initial_state(x0)
+    for s in (*states, kernel_state):
         _pair(sim, s, (0.6, -0.3))
-    base = numpy_model.rollout(sim, states[0], u)
-    nudged = numpy_model.rollout(sim, states[1], u)
-    kernel = sim.rollout(states[2], u)
+    base, *nudged = (numpy_model.rollout(sim, s, u) for s in states)
+    kernel = sim.rollout(kernel_state, u)
     assert np.abs(base.force).max() > 5.0  # the pair's gust: the flight alone stays under 3 N
-    envelope = np.abs(base.traj - nudged.traj)[:, :31].max()
+    envelope = max(np.abs(base.traj - n.traj).max() for n in nudged)
     assert 1e-13 < envelope < 1e-4  # sensitive, yet far from diverged
-    assert np.abs(kernel.traj - base.traj)[:, :31].max() < 10 * envelope
+    assert np.abs(kernel.traj - base.traj).max() < 10 * envelope
 
 
 def test_kernel_matches_reference_for_prescribed_motion_and_flat_plate():

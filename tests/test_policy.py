@@ -94,7 +94,8 @@ def test_least_squares_recovers_a_known_linear_system_and_keeps_its_zeros():
         assert np.all(M[:, :, [X, Z]] == np.eye(NX)[None][:, :, [X, Z]])
         np.testing.assert_array_equal(M[:, PHI], np.eye(NX)[PHI][None].repeat(n, 0))
     assert np.all(model.B[:, PHI, 0] == DT)
-    np.testing.assert_allclose(model.A[:, X, XDOT], DT + DT**2 * model.a_hat[:, 0, 2])
+    np.testing.assert_allclose(model.A[:, X, XDOT], DT + 0.5 * DT**2 * model.a_hat[:, 0, 2])
+    np.testing.assert_allclose(model.A[:, THETA, PHI], DT**2 * model.a_hat[:, 2, 1])
     np.testing.assert_allclose(model.A[:, THETA, Z], 0.0, atol=0)
 
 
@@ -125,3 +126,33 @@ def test_finite_differences_at_an_elevator_stop_are_one_sided():
         want = (up - acc(x0, 0.0)) / eps[5] if one_sided else (up - down) / (2 * eps[5])
         np.testing.assert_allclose(b, want, rtol=1e-9, atol=1e-12)
         assert np.abs(b).max() > 1e-3
+
+
+def test_the_linear_model_is_the_glider_steps_own_jacobian():
+    """A_k, B_k assembled from the acceleration blocks are the Jacobian of the glider step
+    itself (elevator and gravity only, away from the stops): the position rows follow the
+    step's kinematics (x, z by the mean velocity, θ by the new one), not a guess at them."""
+    from vpm_taichi.glider import GliderParams
+    from vpm_taichi.numpy_model import glider_step
+    from vpm_taichi.policy import finite_difference
+
+    gp = GliderParams()
+
+    def step(k, x, u):
+        return glider_step(x, u, np.zeros((len(x), 2)), np.zeros(len(x)), gp, DT)
+
+    x0 = np.array([0.0, 0.0, 0.2, -0.3, 7.0, -0.5, 0.3])
+    nominal = np.stack([x0, step(0, x0[None], np.zeros(1))[0]])
+    eps = np.array([1e-5, 1e-5, 1e-4, 1e-4, 1e-4, 1e-3])
+    model = finite_difference(step, nominal, np.zeros(1), DT, eps)
+    h = 1e-6
+    jac = np.empty((NX, NX + 1))
+    for j in range(NX + 1):
+        d = np.zeros(NX + 1)
+        d[j] = h
+        up = step(0, (x0 + d[:NX])[None], np.array([d[NX]]))[0]
+        down = step(0, (x0 - d[:NX])[None], np.array([-d[NX]]))[0]
+        jac[:, j] = (up - down) / (2 * h)
+    assert np.abs(jac[[X, Z, THETA]][:, [THETA, PHI]]).max() > 1e-4  # the rows carry loads
+    np.testing.assert_allclose(model.A[0], jac[:, :NX], atol=1e-8)
+    np.testing.assert_allclose(model.B[0, :, 0], jac[:, NX], atol=1e-8)

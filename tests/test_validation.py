@@ -35,13 +35,15 @@ def test_vpm_validate_theory_passes_every_case(tmp_path):
     # The planner's operating point is checked, not only U·Δt/c = 0.05.
     op = [r for r in rows if r["case"].startswith("operating point U·Δt/c=0.47")]
     assert len(op) == 12 and all(r["gate"] for r in op)
-    # Δt convergence: the ring's impulse (both rings, mean over 9 aims) and the free flight
-    # with the Kelvin ring are checked; the rest are reported against their targets.
+    # Δt convergence: the ring's impulse (both rings, mean over 9 aims), the open-loop perch
+    # and its free flight with the Kelvin ring are checked; the paper's pair is reported.
     conv = [r for r in rows if r["case"].startswith("Δt convergence")]
     impulse = [r for r in conv if "ring impulse" in r["case"]]
     assert len(impulse) == 4 and all(r["gate"] for r in impulse)
     kelvin = [r for r in conv if "open-loop perch + Kelvin" in r["case"]]
     assert len(kelvin) == 2 and all(r["gate"] for r in kelvin)
+    alone = [r for r in conv if r["case"] == "Δt convergence, open-loop perch"]
+    assert len(alone) == 2 and all(r["gate"] for r in alone)
     assert (tmp_path / "theory-wagner.png").exists()
 
 

@@ -96,7 +96,13 @@ def clamp(v, lo, hi):
 
 @ti.func
 def glider_step(xg, u, wing_force, wing_moment, gp, dt):
-    """One symplectic-Euler step of the glider given the wing loads at the current state.
+    """One glider step given the wing loads at the current state: velocities by Euler, x and
+    z by the step's mean velocity, θ by the new one (symplectic Euler).
+
+    The loads are held over the step. They do not depend on x or z (translation invariance),
+    so the mean-velocity positions make x, z exact for a held load without feeding back. θ
+    does feed back (pitch stiffness ω²): there the mean-velocity step would gain energy,
+    |det| = 1 + ω²Δt²/2 a step, so θ stays symplectic (README, the Δt ladder).
 
     wing_force: F_w [N] in world axes at the wing reference point; wing_moment: M_w [N m]
     about it, nose-up positive. u is clamped to the rate limit and φ to its range; the
@@ -114,8 +120,8 @@ def glider_step(xg, u, wing_force, wing_moment, gp, dt):
     out[XDOT] = xg[XDOT] + acc[0] * dt
     out[ZDOT] = xg[ZDOT] + acc[1] * dt
     out[THETADOT] = xg[THETADOT] + thetaddot * dt
-    out[X] = xg[X] + out[XDOT] * dt
-    out[Z] = xg[Z] + out[ZDOT] * dt
+    out[X] = xg[X] + 0.5 * (xg[XDOT] + out[XDOT]) * dt
+    out[Z] = xg[Z] + 0.5 * (xg[ZDOT] + out[ZDOT]) * dt
     out[THETA] = xg[THETA] + out[THETADOT] * dt
     out[PHI] = phi_next
     return out

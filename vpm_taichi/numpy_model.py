@@ -170,7 +170,8 @@ def elevator_force(xg: np.ndarray, phidot: np.ndarray, gp: GliderParams):
 
 
 def glider_step(xg, u, wing_force, wing_moment, gp: GliderParams, dt: float) -> np.ndarray:
-    """Symplectic-Euler glider step (paper §III-B), as `glider.glider_step`, for (B, 7) states."""
+    """Glider step (paper §III-B), as `glider.glider_step`, for (B, 7) states: x, z by the
+    step's mean velocity, θ by the new one."""
     rate = np.clip(u, -gp.elevator_rate_max, gp.elevator_rate_max)
     phi_next = np.clip(xg[:, PHI] + rate * dt, gp.elevator_min, gp.elevator_max)
     phidot = (phi_next - xg[:, PHI]) / dt
@@ -183,8 +184,8 @@ def glider_step(xg, u, wing_force, wing_moment, gp: GliderParams, dt: float) -> 
     out[:, XDOT] += acc[:, 0] * dt
     out[:, ZDOT] += acc[:, 1] * dt
     out[:, THETADOT] += thetaddot * dt
-    out[:, X] += out[:, XDOT] * dt
-    out[:, Z] += out[:, ZDOT] * dt
+    out[:, X] += 0.5 * (xg[:, XDOT] + out[:, XDOT]) * dt
+    out[:, Z] += 0.5 * (xg[:, ZDOT] + out[:, ZDOT]) * dt
     out[:, THETA] += out[:, THETADOT] * dt
     out[:, PHI] = phi_next
     return out

@@ -1,15 +1,16 @@
 """Local tracking policy (paper §IV-B): a time-varying linear model of the 7 observable glider
 states fitted from perturbed rollouts, and discrete TVLQR on it.
 
-Structure of the linearization. The glider step is symplectic Euler (`glider.glider_step`):
-v' = v + Δt a(θ, φ, ẋ, ż, θ̇, u; wake), q' = q + Δt v', φ' = φ + Δt u, with q = (x, z, θ),
-v = (ẋ, ż, θ̇). The accelerations a do not depend on x or z (translation invariance, the
+Structure of the linearization. The glider step (`glider.glider_step`) is
+v' = v + Δt a(θ, φ, ẋ, ż, θ̇, u; wake), q' = q + Δt (v + W (v' − v)), φ' = φ + Δt u, with
+q = (x, z, θ), v = (ẋ, ż, θ̇) and W = diag(½, ½, 1): x and z by the step's mean velocity,
+θ by the new one. The accelerations a do not depend on x or z (translation invariance, the
 wake moving along), so only their 3×5 block Â over (θ, φ, ẋ, ż, θ̇) and 3×1 block B̂ over
 u are unknown; every kinematic row is known exactly. (The block matrices printed in the paper
 are garbled: its A_k puts an identity on the positions.) With ∂a = Â δs + B̂ δu, s the five
 states above, the discrete model is
 
-    A_k = I + Δt E_φ + [Δt² Â; 0; Δt Â] on the s columns,   B_k = Δt e_φ + [Δt² B̂; 0; Δt B̂],
+    A_k = I + Δt E_φ + [W Δt² Â; 0; Δt Â] on the s columns,   B_k = Δt e_φ + [W Δt² B̂; 0; Δt B̂],
 
 rows ordered (x, z, θ | φ | ẋ, ż, θ̇). `fit_least_squares` estimates Â, B̂ per step from
 K rollouts (paper Eq. synthesis), `finite_difference` is the paper's baseline, and
@@ -27,6 +28,8 @@ from .glider import NX, PHI, THETA, THETADOT, XDOT, ZDOT, X, Z
 #: The states the accelerations depend on, s = (θ, φ, ẋ, ż, θ̇).
 ACC_INPUTS = [THETA, PHI, XDOT, ZDOT, THETADOT]
 POSITIONS, VELOCITIES = [X, Z, THETA], [XDOT, ZDOT, THETADOT]
+#: W: each position's share of the step's new velocity (`glider.glider_step`).
+NEW_VELOCITY_SHARE = [0.5, 0.5, 1.0]
 
 
 @dataclass
@@ -52,13 +55,15 @@ def assemble(a_hat: np.ndarray, b_hat: np.ndarray, dt: float) -> tuple[np.ndarra
     A[:, PHI, PHI] = 1.0
     B[:, PHI, 0] = dt
     for i_v, i_q in zip(VELOCITIES, POSITIONS, strict=True):
-        A[:, i_q, i_v] += dt  # q' = q + Δt v + Δt² a
-    for row, (i_v, i_q) in enumerate(zip(VELOCITIES, POSITIONS, strict=True)):
+        A[:, i_q, i_v] += dt  # q' = q + Δt v + W Δt² a
+    for row, (i_v, i_q, w) in enumerate(
+        zip(VELOCITIES, POSITIONS, NEW_VELOCITY_SHARE, strict=True)
+    ):
         for col, j in enumerate(ACC_INPUTS):
             A[:, i_v, j] += dt * a_hat[:, row, col]
-            A[:, i_q, j] += dt * dt * a_hat[:, row, col]
+            A[:, i_q, j] += w * dt * dt * a_hat[:, row, col]
         B[:, i_v, 0] += dt * b_hat[:, row, 0]
-        B[:, i_q, 0] += dt * dt * b_hat[:, row, 0]
+        B[:, i_q, 0] += w * dt * dt * b_hat[:, row, 0]
     return A, B
 
 

@@ -12,8 +12,8 @@ a ring, as the mean over 9 aims within ±2 cm (`RING_AIMS`: one encounter is ill
 in the aim, the mean is a smooth functional of it). `--dt-ladder` adds the open-loop perch
 from 10 ms down to 0.156 ms against the finest (`dt_ladder`): the model's Δt → 0 limit
 against which 2.5 ms is only a nearer step. Rows marked `gate=False` are measured
-against the issue's target but do not fail the command (targets this model does not meet yet,
-or the paper's pair in free flight, which the issue only asks to report: README).
+against the issue's target but do not fail the command (the paper's pair in free flight, which
+the issue only asks to report, and the ladder: README).
 """
 
 from __future__ import annotations
@@ -366,13 +366,8 @@ def convergence_in_dt(rep: TheoryReport, mission: Mission | None = None) -> None
         ),
     }
     targets = {None: (0.05, 0.1), "Kelvin ring (a = 0.15 R)": (0.10, 0.2)}
-    # Checked where the model meets the target (README); the rest reported against it.
-    gates = {
-        (None, "position"): False,
-        (None, "pitch"): True,
-        ("Kelvin ring (a = 0.15 R)", "position"): True,
-        ("Kelvin ring (a = 0.15 R)", "pitch"): True,
-    }
+    # The paper's pair is chaotic in free flight (README): reported against the target only.
+    reported_only = "paper's planarized pair"
     for name, ring in [(None, None), *rings.items()]:
         coarse, fine = (
             open_loop_perch(dt, ring, m, RING_AIMS)
@@ -391,7 +386,7 @@ def convergence_in_dt(rep: TheoryReport, mission: Mission | None = None) -> None
             dpos,
             pos_tol,
             f"x, z = ({coarse[X]:.3f}, {coarse[Z]:.3f}) vs ({fine[X]:.3f}, {fine[Z]:.3f}) m",
-            gates.get((name, "position"), False),
+            name != reported_only,
         )
         rep.add(
             case,
@@ -401,7 +396,7 @@ def convergence_in_dt(rep: TheoryReport, mission: Mission | None = None) -> None
             float(coarse[THETA] - fine[THETA]),
             th_tol,
             "",
-            gates.get((name, "pitch"), False),
+            name != reported_only,
         )
     g, vpm = m.glider.params(), m.model.params()
     t_hit = 0.05 + 2.5 / CONVERGENCE_RING.speed  # the ring's centre reaches z = 0 ...
