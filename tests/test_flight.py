@@ -554,7 +554,8 @@ def test_knowing_the_ring_perches_in_the_ideal_world():
     """The disturbed perch's regression (deterministic: `sitl: {ideal: true}`, the shipped
     planner, f32 as `vpm fly` flies): hearing the ring on the launcher, the compensated
     controller ends under 20 cm; blind to it, the same controller ends over 40 cm off
-    (measured 15.1 and 54.4 cm: the head-on ring hits the blind glider hard)."""
+    (measured 8.8 and 53.0 cm: the head-on ring hits the blind glider hard; 58.4 and 58.7
+    with the mean velocity in θ too, the step reverted for it: README, the Δt ladder)."""
     from vpm_taichi import runtime
 
     runtime.init("cpu", "f32")

@@ -402,9 +402,10 @@ def test_the_wake_after_an_encounter_is_merged_back_without_a_lift_dip():
 def test_the_open_loop_perch_converges_in_dt_through_the_pull_up():
     """`perch.yaml`'s open-loop flight at t = 0.5 s (the end of the pull-up, α ≈ 25°, before
     the tumble): at 10 ms within the model-step issue's 5 cm and 0.1 rad of 0.625 ms
-    (measured: 3.3 cm, 0.004 rad; 0.3125 ms is 0.1 cm from 0.625 there). With the paper's
-    fixed shed offset the 10 ms flight is far off (measured: 14.7 cm, 0.16 rad), while at
-    0.625 ms it is 0.2 cm from the default's: both rules share the limit."""
+    (measured: 1.7 cm, 0.004 rad; 3.3 cm with symplectic Euler in x and z; 0.3125 ms is
+    0.1 cm from 0.625 there). With the paper's fixed shed offset the 10 ms flight is far off
+    (measured: 13.2 cm, 0.16 rad), while at 0.625 ms it is 0.4 cm from the default's: both
+    rules share the limit."""
 
     from vpm_taichi.glider import THETA
     from vpm_taichi.missions import load_mission

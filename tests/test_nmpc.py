@@ -53,9 +53,10 @@ def test_undisturbed_perch_in_the_ideal_world(sitl, limit):
     the plant the planner and the TVLQR reason about, costs a few cm, not the 59 cm it cost
     before. With this test's small budget one flight is a draw of the planner's samples (a
     last-bit change in the kernel's summation order once moved seed 0's link-latency flight
-    from 10.8 to 12.9 cm), so the median of five is asserted: measured 1.8 cm ideal (0.8 to
-    7.2 over planner seeds 0-4) and 6.0 cm with the latency (3.0 to 7.8); 8.1 and 10.7 cm
-    while the ideal world's truth still acted each frame up to a truth step late."""
+    from 10.8 to 12.9 cm), so the median of five is asserted: measured 3.4 cm ideal (2.1 to
+    4.5 over planner seeds 0-4) and 6.8 cm with the latency (3.9 to 7.5); 1.8 and 6.0 cm
+    with symplectic Euler in x and z; 8.1 and 10.7 cm while the ideal world's truth still
+    acted each frame up to a truth step late."""
     errors = []
     for seed in range(5):
         log = _fly(_mission(sitl=sitl, planner={**SMALL["planner"], "seed": seed}))
