@@ -99,18 +99,23 @@ def test_least_squares_recovers_a_known_linear_system_and_keeps_its_zeros():
     np.testing.assert_allclose(model.A[:, THETA, Z], 0.0, atol=0)
 
 
+def _elevator_only_step(k, x, u):
+    """The glider step with no wing loads (elevator and gravity only), as a `step_fn`."""
+    from vpm_taichi.glider import GliderParams
+    from vpm_taichi.numpy_model import glider_step
+
+    return glider_step(x, u, np.zeros((len(x), 2)), np.zeros(len(x)), GliderParams(), DT)
+
+
 def test_finite_differences_at_an_elevator_stop_are_one_sided():
     """The paper's FD baseline at the lower stop: −ε of elevator rate cannot move φ, so the
     pair's difference spans ε, not 2ε (dividing by 2ε halved B̂); away from the stop it is
     the plain central difference."""
     from vpm_taichi.glider import GliderParams
-    from vpm_taichi.numpy_model import glider_step
     from vpm_taichi.policy import finite_difference
 
     gp = GliderParams()
-
-    def step(k, x, u):
-        return glider_step(x, u, np.zeros((len(x), 2)), np.zeros(len(x)), gp, DT)
+    step = _elevator_only_step
 
     def acc(x, u):
         return (
@@ -132,14 +137,9 @@ def test_the_linear_model_is_the_glider_steps_own_jacobian():
     """A_k, B_k assembled from the acceleration blocks are the Jacobian of the glider step
     itself (elevator and gravity only, away from the stops): the position rows follow the
     step's kinematics (x, z by the mean velocity, θ by the new one), not a guess at them."""
-    from vpm_taichi.glider import GliderParams
-    from vpm_taichi.numpy_model import glider_step
     from vpm_taichi.policy import finite_difference
 
-    gp = GliderParams()
-
-    def step(k, x, u):
-        return glider_step(x, u, np.zeros((len(x), 2)), np.zeros(len(x)), gp, DT)
+    step = _elevator_only_step
 
     x0 = np.array([0.0, 0.0, 0.2, -0.3, 7.0, -0.5, 0.3])
     nominal = np.stack([x0, step(0, x0[None], np.zeros(1))[0]])
